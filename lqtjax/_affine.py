@@ -1,0 +1,60 @@
+"""Linear time-varying recursions as matrices, and the batch-last products that apply them.
+
+The adjoint and forward passes are linear recursions. Their step functions are written as the
+paper's equations (an RK4 step of (17) or (19), or the discrete recursion); since a step is linear
+in the state and the reference, its Jacobians at zero are exact matrices. They are computed once
+per (plant, weights), outside the per-reference work, which leaves the scans one small
+matrix-product per step.
+
+Per-reference arrays are kept batch-last, ``(N+1, n, B)``, inside the passes: with the batch as
+the contiguous axis, XLA's CPU loops vectorise over references (measured about 10x faster than
+batch-first for n = 4 on a 2-core CPU). ``lqt.solve`` converts to the public batch-first layout.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def linear_maps(step, params, arg_sizes, dtype):
+    """Matrices of ``step(params_k, *args)`` (linear in ``args``) for every k.
+
+    Args:
+        step: ``step(params, *args) -> (d,)``, linear in each of ``args``.
+        params: pytree whose leaves carry a leading time axis ``(N, ...)``.
+        arg_sizes: sizes of ``args`` (each a vector).
+        dtype: dtype of the zero vectors the Jacobians are taken at.
+
+    Returns:
+        tuple of ``(N, d, size_i)`` matrices, one per argument.
+    """
+    zeros = tuple(jnp.zeros((s,), dtype) for s in arg_sizes)
+    argnums = tuple(range(1, len(zeros) + 1))
+
+    def maps_k(p):
+        return jax.jacfwd(step, argnums=argnums)(p, *zeros)
+
+    return jax.vmap(maps_k)(params)
+
+
+def bmv(M, v):
+    """Time-varying matrix times batch-last vectors: ``(K, i, j) x (K, j, B) -> (K, i, B)``.
+
+    Written as a broadcast product and sum so that XLA fuses it with its producers (slices,
+    concatenations) instead of materialising them.
+    """
+    return jnp.sum(M[..., None] * v[..., None, :, :], axis=-2)
+
+
+def mv(M, v):
+    """Constant matrix times batch-last vectors: ``(i, j) x (..., j, B) -> (..., i, B)``.
+
+    A broadcast product, not a dot, so that XLA fuses it (see :func:`bmv`).
+    """
+    return jnp.sum(M[:, :, None] * v[..., None, :, :], axis=-2)
+
+
+def quad(M, v):
+    """Quadratic forms ``v' M v`` of batch-last vectors: ``(i, i), (..., i, B) -> (..., B)``."""
+    return jnp.sum(v * mv(M, v), axis=-2)

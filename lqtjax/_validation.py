@@ -1,0 +1,163 @@
+"""Input checks for :func:`lqtjax.solve`.
+
+Shape checks run at trace time (they also fire under a user's ``jit``). Value checks (finite,
+symmetric, definite, stabilisable, dt small enough for RK4) run only on concrete arrays: under a
+user's ``jit``/``vmap``/``grad`` the traced values are skipped, and a failing problem shows up as
+non-finite ``Solution.cost`` instead.
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from lqtjax import are
+from lqtjax.systems import LinearSystem
+from lqtjax.weights import Weights
+
+METHODS = ("continuous", "discrete")
+HORIZONS = ("finite", "infinite")
+# RK4's stability interval on the negative real axis is about 2.785; the Riccati equation's
+# linearisation has eigenvalues l_i + l_j of the closed loop, i.e. up to twice the fastest mode.
+RK4_STABILITY = 2.785
+
+
+def concrete(x) -> np.ndarray | None:
+    """``x`` as a NumPy array when it is concrete, ``None`` when it is a tracer."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x)
+
+
+def check_options(method, horizon, dt) -> float:
+    """Check ``method``, ``horizon`` and ``dt``; return ``dt`` as a Python float."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if horizon not in HORIZONS:
+        raise ValueError(f"horizon must be one of {HORIZONS}, got {horizon!r}")
+    if isinstance(dt, jax.core.Tracer):
+        raise TypeError(
+            "dt must be a concrete Python float (it is a static argument of lqtjax.solve); "
+            "got a traced value — keep dt outside jit/vmap/grad"
+        )
+    try:
+        dt_f = float(dt)
+    except (TypeError, ValueError):
+        raise TypeError(f"dt must be a positive finite float, got {dt!r}") from None
+    if not math.isfinite(dt_f) or dt_f <= 0.0:
+        raise ValueError(f"dt must be a positive finite float, got {dt!r}")
+    return dt_f
+
+
+def result_dtype(*arrays):
+    """The floating dtype the solve runs in: the inputs' promoted dtype (default float if int)."""
+    dtype = jnp.result_type(*[a for a in arrays if a is not None])
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    return dtype
+
+
+def check_system(system) -> None:
+    """Shape checks of ``A (n, n)``, ``B (n, m)``, ``D (p, n)``."""
+    if not isinstance(system, LinearSystem):
+        raise TypeError(f"system must be an lqtjax.LinearSystem, got {type(system).__name__}")
+    A, B, D = (jnp.shape(a) for a in system)
+    if len(A) != 2 or A[0] != A[1]:
+        raise ValueError(f"system.A must be square (n, n), got shape {A}")
+    n = A[0]
+    if len(B) != 2 or B[0] != n:
+        raise ValueError(f"system.B must have shape ({n}, m) since A is {n}x{n}, got shape {B}")
+    if len(D) != 2 or D[1] != n:
+        raise ValueError(f"system.D must have shape (p, {n}) since A is {n}x{n}, got shape {D}")
+
+
+def check_reference(shape: tuple, n_outputs: int, D_shape: tuple) -> tuple[tuple, int]:
+    """Check ``reference (..., N+1, p)``; return ``(batch_shape, N)``."""
+    if len(shape) < 2 or shape[-1] != n_outputs:
+        raise ValueError(
+            f"reference must have shape (..., N+1, {n_outputs}), got {shape}: the system has "
+            f"{n_outputs} outputs (D is {D_shape[0]}x{D_shape[1]})"
+        )
+    if shape[-2] < 2:
+        raise ValueError(
+            f"reference must have at least 2 samples along its time axis (-2), got shape {shape}"
+        )
+    return tuple(shape[:-2]), shape[-2] - 1
+
+
+def check_x0(shape: tuple, batch_shape: tuple, n_states: int) -> None:
+    """Check that ``x0`` broadcasts to ``batch_shape + (n,)``."""
+    target = (*batch_shape, n_states)
+    try:
+        ok = np.broadcast_shapes(shape, target) == target
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(
+            f"x0 must have shape ({n_states},) or broadcast to {target} (batch shape of the "
+            f"reference + n states), got shape {shape}"
+        )
+
+
+def _check_finite(name: str, value) -> None:
+    v = concrete(value)
+    if v is not None and not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} contains NaN or inf")
+
+
+def _check_symmetric(name: str, M: np.ndarray, definite: bool) -> None:
+    scale = max(1.0, float(np.max(np.abs(M))))
+    tol = 1e3 * np.finfo(M.dtype).eps * scale
+    if np.max(np.abs(M - M.T)) > tol:
+        raise ValueError(f"weights.{name} must be symmetric, got asymmetry {np.abs(M - M.T).max()}")
+    lam = np.linalg.eigvalsh(M.astype(np.float64)).min()
+    if definite and lam <= tol:
+        raise ValueError(f"weights.{name} must be positive definite, got smallest eigenvalue {lam}")
+    if not definite and lam < -tol:
+        raise ValueError(
+            f"weights.{name} must be positive semidefinite, got smallest eigenvalue {lam}"
+        )
+
+
+def check_values(system, W: Weights, reference, x0, dt: float, method: str, horizon: str):
+    """Eager value checks on whatever is concrete (tracers are skipped)."""
+    for name, value in [("system.A", system.A), ("system.B", system.B), ("system.D", system.D),
+                        ("weights.Q", W.Q), ("weights.P", W.P), ("weights.S", W.S),
+                        ("reference", reference), ("x0", x0)]:
+        if value is not None:
+            _check_finite(name, value)
+    mats = [concrete(a) for a in (*system, W.Q, W.P, W.S)]
+    if any(m is None for m in mats[3:]):
+        return
+    A, B, D, Q, P, S = mats
+    _check_symmetric("P", P, definite=True)
+    _check_symmetric("Q", Q, definite=False)
+    _check_symmetric("S", S, definite=False)
+    if A is None or B is None or D is None:
+        return
+    Qx = D.T @ Q @ D
+    if horizon == "infinite":
+        if not are.is_stabilizable(A, B):
+            raise ValueError("(system.A, system.B) is not stabilisable: horizon='infinite' needs "
+                             "every mode with Re(lambda) >= 0 to be controllable")
+        # the discrete ARE solver (doubling) needs full detectability, the continuous one
+        # only no unobserved mode on the imaginary axis (see lqtjax.are)
+        full = method == "discrete"
+        if not are.is_detectable(A, Qx, boundary_only=not full):
+            where = "unstable or marginal" if full else "marginal (imaginary-axis)"
+            raise ValueError(f"(system.A, D' Q D) has an unobserved {where} mode: "
+                             f"horizon='infinite' with method={method!r} needs it observed "
+                             "through Q; weight that output or use horizon='finite'")
+    if method == "continuous":
+        H = np.block([[A, -B @ np.linalg.solve(P, B.T)], [-Qx, -A.T]])
+        rho = float(np.max(np.abs(np.linalg.eigvals(H.astype(np.float64)))))
+        if 2.0 * rho * dt > RK4_STABILITY:
+            raise ValueError(
+                f"dt={dt} is too large for method='continuous': the fastest mode of the Riccati "
+                f"equation is {2 * rho:.4g} rad/s and fixed-step RK4 needs dt < "
+                f"{RK4_STABILITY / (2 * rho):.3g} (and much smaller to be accurate); reduce dt "
+                "or use method='discrete'"
+            )
