@@ -47,6 +47,16 @@ def bmv(M, v):
     return jnp.sum(M[..., None] * v[..., None, :, :], axis=-2)
 
 
+def mm(a, b):
+    """Small matrix product ``(..., i, j) x (..., j, k) -> (..., i, k)`` as a broadcast sum.
+
+    Inside ``lax.scan`` bodies XLA's CPU backend fuses these into one loop per step, where a
+    ``dot`` is a separate kernel call: 13x faster for the 4x4 RK4 Riccati step (3.9 ms vs
+    51.6 ms for 4000 steps), 3x for 12x12 (measured on the 2-core CPU).
+    """
+    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
+
+
 def mv(M, v):
     """Constant matrix times batch-last vectors: ``(i, j) x (..., j, B) -> (..., i, B)``.
 

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from lqtjax._affine import bmv, linear_maps
+from lqtjax._affine import bmv, linear_maps, mm
 from lqtjax.riccati import RiccatiSolution, rk4
 
 
@@ -87,7 +87,7 @@ def adjoint_pass(maps: AdjointMaps, reference: Array) -> Array:
 
     def step(h_next, xs):
         Phi, c_k = xs
-        h = Phi @ h_next + c_k
+        h = mm(Phi, h_next) + c_k
         return h, h
 
     _, h_head = jax.lax.scan(step, h_final, (maps.Phi, c), reverse=True)

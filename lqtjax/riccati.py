@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from lqtjax import are
+from lqtjax._affine import mm
 from lqtjax.systems import LinearSystem
 from lqtjax.weights import Weights
 
@@ -63,7 +64,7 @@ def hermite_mid(y0, y1, dy0, dy1, h):
 
 def _riccati_rhs(R, A, BPB, Qx):
     """-dR/dt of (15): dR/dtau with tau = t_f - t."""
-    return R @ A + A.T @ R - R @ BPB @ R + Qx
+    return mm(R, A) + mm(A.T, R) - mm(mm(R, BPB), R) + Qx
 
 
 def _continuous_R(system: LinearSystem, W: Weights, dt: float, n_steps: int, horizon: str):

@@ -12,6 +12,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from lqtjax import _validation as V
+from lqtjax._affine import mv
 from lqtjax.adjoint import adjoint_maps, adjoint_pass
 from lqtjax.cost import cost_continuous, cost_discrete
 from lqtjax.problem import make_problem
@@ -78,9 +79,9 @@ def _solve(system, W, reference, x0, *, dt, method, horizon):
     def public(a):  # (N+1, k, B) -> (..., N+1, k)
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
 
-    x, u, h = map(public, (x, u, h))
+    y = mv(system.D, x)
+    x, u, h, y = map(public, (x, u, h, y))
     t = dt * jnp.arange(n_steps + 1, dtype=x.dtype)
-    y = jnp.einsum("pn,...kn->...kp", system.D, x)
     sol = Solution(t, x, u, y, h, ric.G, ric.R, J.reshape(batch_shape))
     ok = jnp.all(jnp.isfinite(J)) & jnp.all(jnp.isfinite(ric.R[0]))
     return sol, ok

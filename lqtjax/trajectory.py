@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from lqtjax._affine import bmv, linear_maps
+from lqtjax._affine import bmv, linear_maps, mm
 from lqtjax.riccati import RiccatiSolution, hermite_mid, rk4
 
 
@@ -115,7 +115,7 @@ def forward_pass(maps: ForwardMaps, h: Array, reference: Array, x0: Array) -> Ar
 
     def step(x, xs):
         Phi, d_k = xs
-        x_next = Phi @ x + d_k
+        x_next = mm(Phi, x) + d_k
         return x_next, x_next
 
     _, x_tail = jax.lax.scan(step, x0, (maps.Phi, d))

@@ -1,0 +1,31 @@
+# Two commands do everything on a fresh machine; each sets up the virtual environment it needs.
+#   make demo   solve the built-in §5 batch and write results/ (trajectories.npz, preview.png)
+#   make test   lint (ruff) and the whole test suite (pytest), CPU only
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+
+.PHONY: demo test reproduce bench clean
+
+# (re)build the environment whenever pyproject.toml changes
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e ".[test]"
+	touch $@
+
+demo: $(VENV)/.installed
+	$(VENV)/bin/lqtjax generate --out results
+
+test: $(VENV)/.installed
+	$(VENV)/bin/ruff check .
+	$(PY) -m pytest -q
+
+reproduce: $(VENV)/.installed
+	$(VENV)/bin/lqtjax reproduce --out results/paper
+
+bench: $(VENV)/.installed
+	$(PY) experiments/bench_solve.py --out results/bench_solve.json
+
+clean:
+	rm -rf results .pytest_cache .ruff_cache
