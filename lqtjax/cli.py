@@ -106,7 +106,8 @@ def _generate(args) -> int:
     from lqtjax import plotting
 
     png = plotting.plot_xy_paths(np.asarray(sol.y)[:4], references=np.asarray(reference)[:4],
-                                 path=out / "preview.png")
+                                 path=out / "preview.png",
+                                 title=f"LQT (solid) and references (dashed), q={args.q:g}")
     err = np.linalg.norm(np.asarray(sol.y) - np.asarray(reference), axis=-1)
     summary = {
         "source": source, "references": int(np.prod(np.shape(reference)[:-2])),
