@@ -1,0 +1,1 @@
+"""Thin experiment scripts over lqtjax (importable from the repository root)."""
