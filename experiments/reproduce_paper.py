@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 import lqtjax as lqt
-from lqtjax import baselines, laws, plotting
+from lqtjax import baselines, laws, metrics, plotting
 from lqtjax import references as refs
 
 DT = 1e-3  # [s] grid of the off-line computations and of the plant simulation
@@ -58,7 +58,7 @@ def section5(out_dir: Path, written: list) -> dict:
     k09 = round(0.9 / DT)
     near = _window(t, ev.corner, CORNER_MARGIN)
     turn = _window(t, ev.corner, 0.5)
-    dev = laws.path_deviation(y, rr[::10])  # polyline at 1 cm spacing (chord error < 3e-5 m)
+    dev = metrics.path_deviation(y, rr[::10])  # polyline at 1 cm spacing (chord error < 3e-5 m)
     err = np.linalg.norm(np.asarray(resp.e), axis=1)
     away = np.asarray(refs.away_from(resp.t, np.asarray(ev), CORNER_MARGIN))
     on_line = ((t > ev.start) & (t < ev.line_to_arc)) | ((t > ev.arc_to_line) & (t < ev.end))
@@ -144,8 +144,8 @@ def section6(out_dir: Path, written: list) -> dict:
     }
     for name, law in laws.hydraulic_laws(r, DT, params, control_rate=rate).items():
         s = laws.simulate_sampled(plant, law, r, DT, control_rate=rate)
-        m = laws.sawtooth_metrics(s.t, r, s.e, corners, threshold=threshold, after=OSC_WINDOW)
-        m["sign_changes_max_fine"] = max(laws.corner_oscillations(
+        m = metrics.sawtooth_metrics(s.t, r, s.e, corners, threshold=threshold, after=OSC_WINDOW)
+        m["sign_changes_max_fine"] = max(metrics.corner_oscillations(
             s.t, s.e, corners, threshold=threshold / 3, after=OSC_WINDOW))
         m["peak_valve_command"] = float(np.max(np.abs(np.asarray(s.v))))
         out["laws"][name] = m
@@ -177,7 +177,7 @@ def spline_comparison(out_dir: Path, written: list) -> dict:
     a_max = float(np.max(np.abs(np.asarray(plain.u))[inner]))
     spline = baselines.parabolic_blend(STRAIGHT, a_max, DT, n_steps, speed=speed)
     # both round the same straight-line reference: the lines of the blend plan
-    lines = laws.blend_lines(STRAIGHT, a_max, DT, n_steps, speed=speed)
+    lines = baselines.blend_lines(STRAIGHT, a_max, DT, n_steps, speed=speed)
     lq = laws.future_reference_feedforward(lines, DT, W5)
     y, q = np.asarray(lq.y), np.asarray(spline.q)
     dist = np.linalg.norm(y - q, axis=1)
@@ -187,12 +187,12 @@ def spline_comparison(out_dir: Path, written: list) -> dict:
         "accel_max": a_max,
         "max_distance_m": float(dist.max()),
         "max_distance_time_s": float(t[dist.argmax()]),
-        "max_path_distance_m": float(laws.path_deviation(y, q).max()),
+        "max_path_distance_m": float(metrics.path_deviation(y, q).max()),
         "max_distance_away_from_corners_m": float(dist[~corners].max()),
         "lqt_peak_acceleration": float(np.max(np.abs(np.asarray(lq.u)))),
         "spline_peak_acceleration": float(np.max(np.abs(np.asarray(spline.qdd)))),
-        "lqt_corner_cut_m": float(laws.path_deviation(y, STRAIGHT).max()),
-        "spline_corner_cut_m": float(laws.path_deviation(q, STRAIGHT).max()),
+        "lqt_corner_cut_m": float(metrics.path_deviation(y, STRAIGHT).max()),
+        "spline_corner_cut_m": float(metrics.path_deviation(q, STRAIGHT).max()),
     }
     written.append(plotting.plot_xy(
         {"LQT": y, "splines + ideal feedforward": q, "straight lines": STRAIGHT},
@@ -220,7 +220,7 @@ def _short_segments(out_dir: Path, a_max: float, speed: float, written: list) ->
         "lqt_peak_acceleration": float(np.max(np.abs(u))),
         "lqt_peak_acceleration_norm": float(np.max(np.linalg.norm(u, axis=1))),
         "lqt_max_jerk": float(np.max(np.abs(np.diff(u, axis=0))) / DT),
-        "lqt_max_path_deviation_m": float(laws.path_deviation(y, SHORT).max()),
+        "lqt_max_path_deviation_m": float(metrics.path_deviation(y, SHORT).max()),
         "lqt_final_error_m": float(np.linalg.norm(np.asarray(lq.e)[-1])),
     })
     written.append(plotting.plot_xy(

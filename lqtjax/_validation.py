@@ -43,10 +43,13 @@ def check_options(method, horizon, dt) -> float:
             "dt must be a concrete Python float (it is a static argument of lqtjax.solve); "
             "got a traced value — keep dt outside jit/vmap/grad"
         )
-    try:
-        dt_f = float(dt)
-    except (TypeError, ValueError):
-        raise TypeError(f"dt must be a positive finite float, got {dt!r}") from None
+    real = isinstance(dt, int | float | np.integer | np.floating) or (
+        isinstance(dt, np.ndarray | jax.Array) and np.ndim(dt) == 0
+        and np.issubdtype(np.asarray(dt).dtype, np.number)
+        and not np.issubdtype(np.asarray(dt).dtype, np.complexfloating))
+    if not real or isinstance(dt, bool | np.bool_):
+        raise TypeError(f"dt must be a positive finite float, got {dt!r} ({type(dt).__name__})")
+    dt_f = float(dt)
     if not math.isfinite(dt_f) or dt_f <= 0.0:
         raise ValueError(f"dt must be a positive finite float, got {dt!r}")
     return dt_f
@@ -55,6 +58,8 @@ def check_options(method, horizon, dt) -> float:
 def result_dtype(*arrays):
     """The floating dtype the solve runs in: the inputs' promoted dtype (default float if int)."""
     dtype = jnp.result_type(*[a for a in arrays if a is not None])
+    if jnp.issubdtype(dtype, jnp.complexfloating):
+        raise TypeError(f"inputs must be real, got dtype {dtype} (system, weights, reference, x0)")
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)
     return dtype
@@ -92,7 +97,7 @@ def check_x0(shape: tuple, batch_shape: tuple, n_states: int) -> None:
     """Check that ``x0`` broadcasts to ``batch_shape + (n,)``."""
     target = (*batch_shape, n_states)
     try:
-        ok = np.broadcast_shapes(shape, target) == target
+        ok = shape[-1:] == (n_states,) and np.broadcast_shapes(shape, target) == target
     except ValueError:
         ok = False
     if not ok:
@@ -109,12 +114,13 @@ def _check_finite(name: str, value) -> None:
 
 
 def _check_symmetric(name: str, M: np.ndarray, definite: bool) -> None:
-    scale = max(1.0, float(np.max(np.abs(M))))
-    tol = 1e3 * np.finfo(M.dtype).eps * scale
+    """Symmetric and positive (semi)definite, with tolerances relative to the matrix's scale."""
+    scale = float(np.max(np.abs(M)))
+    tol = 1e3 * np.finfo(M.dtype).eps * scale  # purely relative: weights may be scaled freely
     if np.max(np.abs(M - M.T)) > tol:
         raise ValueError(f"weights.{name} must be symmetric, got asymmetry {np.abs(M - M.T).max()}")
     lam = np.linalg.eigvalsh(M.astype(np.float64)).min()
-    if definite and lam <= tol:
+    if definite and (scale == 0.0 or lam <= tol):
         raise ValueError(f"weights.{name} must be positive definite, got smallest eigenvalue {lam}")
     if not definite and lam < -tol:
         raise ValueError(

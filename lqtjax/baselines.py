@@ -335,3 +335,38 @@ def parabolic_blend(
     wj = jnp.asarray(waypoints)
     dtype = wj.dtype if jnp.issubdtype(wj.dtype, jnp.inexact) else jnp.result_type(float)
     return BlendTrajectory(*(jnp.asarray(x, dtype) for x in (t, q, qd, qdd)))
+
+
+def blend_lines(waypoints: ArrayLike, accel_max: ArrayLike, dt: float, n_steps: int, *,
+                speed: float) -> Array:
+    """The straight-line reference that Craig's parabolic blends round, sampled on the grid.
+
+    Per axis, the lines of :func:`blend_plan`: at rest at ``w_0`` until half the
+    first blend, ``t_0 / 2``; then line j, ``w_j + v_j (t - s_j)`` with ``s_0 = t_0 / 2`` and
+    ``s_j = T_j``, through the via point ``w_{j+1}`` at ``T_{j+1}`` (the first and last lines
+    are slightly faster than ``|Δw| / t_d``: the blends to and from rest take time); at rest at
+    ``w_{W-1}`` from ``T_end - t_end / 2``. :func:`parabolic_blend` is exactly
+    this polyline in time with every velocity jump replaced by a constant-acceleration blend, so
+    giving it to LQT compares the two ways of rounding the *same* corners.
+
+    Args: as :func:`parabolic_blend` (the plan must be feasible to be
+        meaningful).
+
+    Returns:
+        ``(N+1, p)`` positions.
+    """
+    plan = blend_plan(waypoints, accel_max, speed=speed)
+    w = np.asarray(waypoints, float)
+    t = dt * np.arange(n_steps + 1)
+    out = np.empty((t.size, w.shape[1]))
+    starts = plan.via_times[:-1].copy()
+    for ax in range(w.shape[1]):
+        tb, vel = plan.blend_times[:, ax], plan.velocities[:, ax]
+        starts[0] = tb[0] / 2
+        q = np.full(t.shape, w[0, ax])
+        for j, s in enumerate(starts):  # later lines override earlier ones
+            m = t >= s
+            q[m] = w[j, ax] + vel[j] * (t[m] - s)
+        q[t >= plan.via_times[-1] - tb[-1] / 2] = w[-1, ax]
+        out[:, ax] = q
+    return jnp.asarray(out)

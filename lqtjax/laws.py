@@ -19,8 +19,8 @@ position only (the TR400's 100 Hz P controller); every law is ``v_k = -Kp z1_k +
   (7)-(9) closed by (47) (:func:`closed_loop_adjoint`).
 
 :func:`simulate_sampled` runs a law on a plant with sample-and-hold and an exact zero-order-hold
-plant between fine steps. The remaining functions turn simulated signals into the paper's
-measures (bandwidth, ramp lag, corner error, oscillation, path deviation).
+plant between fine steps. The paper's measures of the simulated signals (ramp lag, corner
+error, oscillation, path deviation) are in :mod:`lqtjax.metrics`.
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from lqtjax.adjoint import adjoint_maps, adjoint_pass
-from lqtjax.baselines import blend_plan
 from lqtjax.discretize import zoh
 from lqtjax.problem import make_problem
 from lqtjax.riccati import RiccatiSolution, rk4
@@ -550,129 +549,3 @@ def simulate_sampled(plant: LinearSystem, law: SampledLaw, reference: ArrayLike,
                          jnp.asarray(law.feedforward, r.dtype), z0, substeps=s)
     t = dt * jnp.arange(r.shape[0], dtype=r.dtype)
     return SampledResponse(t, z, v, r - z @ D.T)
-
-
-# ----------------------------------------------------------------------------- spline baseline
-
-
-def blend_lines(waypoints: ArrayLike, accel_max: ArrayLike, dt: float, n_steps: int, *,
-                speed: float) -> Array:
-    """The straight-line reference that Craig's parabolic blends round, sampled on the grid.
-
-    Per axis, the lines of :func:`lqtjax.baselines.blend_plan`: at rest at ``w_0`` until half the
-    first blend, ``t_0 / 2``; then line j, ``w_j + v_j (t - s_j)`` with ``s_0 = t_0 / 2`` and
-    ``s_j = T_j``, through the via point ``w_{j+1}`` at ``T_{j+1}`` (the first and last lines
-    are slightly faster than ``|Δw| / t_d``: the blends to and from rest take time); at rest at
-    ``w_{W-1}`` from ``T_end - t_end / 2``. :func:`lqtjax.baselines.parabolic_blend` is exactly
-    this polyline in time with every velocity jump replaced by a constant-acceleration blend, so
-    giving it to LQT compares the two ways of rounding the *same* corners.
-
-    Args: as :func:`lqtjax.baselines.parabolic_blend` (the plan must be feasible to be
-        meaningful).
-
-    Returns:
-        ``(N+1, p)`` positions.
-    """
-    plan = blend_plan(waypoints, accel_max, speed=speed)
-    w = np.asarray(waypoints, float)
-    t = dt * np.arange(n_steps + 1)
-    out = np.empty((t.size, w.shape[1]))
-    starts = plan.via_times[:-1].copy()
-    for ax in range(w.shape[1]):
-        tb, vel = plan.blend_times[:, ax], plan.velocities[:, ax]
-        starts[0] = tb[0] / 2
-        q = np.full(t.shape, w[0, ax])
-        for j, s in enumerate(starts):  # later lines override earlier ones
-            m = t >= s
-            q[m] = w[j, ax] + vel[j] * (t[m] - s)
-        q[t >= plan.via_times[-1] - tb[-1] / 2] = w[-1, ax]
-        out[:, ax] = q
-    return jnp.asarray(out)
-
-
-# ----------------------------------------------------------------------------- measures
-
-
-def sign_changes(e: ArrayLike, threshold: float) -> int:
-    """Sign changes of ``e`` counted with hysteresis: only samples with ``|e| > threshold`` count.
-
-    Small ripples around zero, and a signal that lingers near zero, do not count; a swing from
-    above ``+threshold`` to below ``-threshold`` (or back) counts once.
-    """
-    e = np.asarray(e, float).ravel()
-    s = np.sign(e[np.abs(e) > threshold])
-    return int(np.count_nonzero(s[1:] != s[:-1])) if s.size else 0
-
-
-def corner_oscillations(t: ArrayLike, e: ArrayLike, corners, *, threshold: float,
-                        before: float = 0.0, after: float = 1.0) -> list[int]:
-    """:func:`sign_changes` of ``e`` in ``[t_c - before, t_c + after]`` for every corner.
-
-    With ``before = 0`` the window starts at the corner: a law whose error flips sign once at the
-    corner (P feedback: the lag (45) changes sign with the slope) counts 1, an error that rings
-    counts every swing through ``±threshold``, a corner rounded without overshoot counts 0.
-    """
-    t, e = np.asarray(t), np.asarray(e).reshape(len(t), -1)[:, 0]
-    return [sign_changes(e[(t >= c - before) & (t <= c + after)], threshold) for c in corners]
-
-
-def sawtooth_metrics(t: ArrayLike, reference: ArrayLike, e: ArrayLike, corners, *,
-                     margin: float = 0.5, threshold: float = 1e-3, after: float = 1.0) -> dict:
-    """The §6 measures of one joint's response to a saw-tooth.
-
-    Args:
-        t: ``(N+1,)``; reference, e: ``(N+1, 1)`` (or ``(N+1,)``).
-        corners: the corner times [s] to measure at (peaks and troughs; each needs
-            ``[t_c - margin, t_c + after]`` inside the simulation).
-        margin: the ramps are the samples of nonzero slope farther than ``margin`` from every
-            slope change of the reference (found from its samples: corners, the start, a final
-            hold) and from the record's ends; the corner windows are the samples within
-            ``margin`` of ``corners``.
-        threshold: [rad] hysteresis of :func:`sign_changes` (e.g. 10% of the lag (45)).
-        after: window ``[t_c, t_c + after]`` of the oscillation count [s].
-
-    Returns:
-        dict with ``ramp_error_rising`` / ``ramp_error_falling`` (mean e on the rising / falling
-        ramps), ``ramp_error_max`` (max |e| on the ramps), ``corner_error_peak`` (max |e| near
-        the corners) and ``sign_changes_per_corner`` (list), ``sign_changes_max``.
-    """
-    t = np.asarray(t)
-    r, e = (np.asarray(a, float).reshape(len(t), -1)[:, 0] for a in (reference, e))
-    c = np.asarray(corners, float)
-    slope = np.gradient(r, t)
-    d2 = np.abs(np.diff(r, 2))
-    kinks = t[1:-1][d2 > 1e-6 * max(float(np.max(np.abs(np.diff(r)))), 1e-300)]
-    events = np.concatenate([c, kinks, t[[0, -1]]])  # every slope change, and the record ends
-    ramp = (np.min(np.abs(t[:, None] - events[None, :]), axis=1) > margin) & (slope != 0)
-    near = np.min(np.abs(t[:, None] - c[None, :]), axis=1) <= margin
-    osc = corner_oscillations(t, e, c, threshold=threshold, after=after)
-    return {
-        "ramp_error_rising": float(np.mean(e[ramp & (slope > 0)])),
-        "ramp_error_falling": float(np.mean(e[ramp & (slope < 0)])),
-        "ramp_error_max": float(np.max(np.abs(e[ramp]))),
-        "corner_error_peak": float(np.max(np.abs(e[near]))),
-        "sign_changes_per_corner": osc,
-        "sign_changes_max": int(max(osc)),
-    }
-
-
-def path_deviation(points: ArrayLike, path: ArrayLike) -> np.ndarray:
-    """Distance of each point to the polyline ``path`` (the geometric path deviation).
-
-    Args:
-        points: ``(N, d)``; path: ``(M, d)`` polyline vertices (consecutive duplicates allowed).
-
-    Returns:
-        ``(N,)`` distances to the nearest point of any segment.
-    """
-    p, w = np.asarray(points, float), np.asarray(path, float)
-    a, b = w[:-1], w[1:]
-    ab = b - a
-    L2 = np.maximum(np.sum(ab**2, axis=1), 1e-300)
-    out = np.full(p.shape[0], np.inf)
-    for i in range(0, p.shape[0], 512):  # chunks: (512, M, d)
-        q = p[i:i + 512, None, :]
-        s = np.clip(np.sum((q - a) * ab, axis=-1) / L2, 0.0, 1.0)
-        d = np.linalg.norm(q - (a + s[..., None] * ab), axis=-1)
-        out[i:i + 512] = d.min(axis=1)
-    return out

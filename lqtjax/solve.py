@@ -126,8 +126,8 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     dt = V.check_options(method, horizon, dt)
     V.check_system(system)
     reference = jnp.asarray(reference)
-    dtype = V.result_dtype(*system, weights.Q if isinstance(weights, Weights) else None,
-                           reference, x0)
+    w_arrays = tuple(weights) if isinstance(weights, Weights) else ()
+    dtype = V.result_dtype(*system, *w_arrays, reference, x0)
     system = LinearSystem(*(jnp.asarray(a, dtype) for a in system))
     W = as_matrices(weights, system.n_outputs, system.n_inputs, dtype)
     batch_shape, _ = V.check_reference(reference.shape, system.n_outputs, system.D.shape)

@@ -11,7 +11,7 @@ import scipy.integrate
 import scipy.linalg
 
 import lqtjax as lqt
-from lqtjax import baselines, laws, plotting
+from lqtjax import baselines, laws, metrics, plotting
 from lqtjax import references as refs
 
 DT = 1e-3
@@ -282,9 +282,9 @@ def test_float32_stays_float32():
 
 def test_sign_changes_hysteresis():
     e = np.array([0.0, 0.5, 2.0, 0.5, -0.5, 0.5, -2.0, -0.5, 2.0, 0.0])
-    assert laws.sign_changes(e, 1.0) == 2  # +2 -> -2 -> +2; the ±0.5 wiggles do not count
-    assert laws.sign_changes(e, 0.1) == 4  # + - + - + with the ±0.5 swings
-    assert laws.sign_changes(np.zeros(5), 0.1) == 0
+    assert metrics.sign_changes(e, 1.0) == 2  # +2 -> -2 -> +2; the ±0.5 wiggles do not count
+    assert metrics.sign_changes(e, 0.1) == 4  # + - + - + with the ±0.5 swings
+    assert metrics.sign_changes(np.zeros(5), 0.1) == 0
 
 
 def test_corner_oscillations_and_sawtooth_metrics():
@@ -292,11 +292,11 @@ def test_corner_oscillations_and_sawtooth_metrics():
     r = np.asarray(refs.sawtooth(DT, 4000, slope=0.5, amplitude=0.5, lead_in=0.5))[:, 0]
     lag = 0.02 * np.sign(np.gradient(r, t))  # a P-like lag that flips at the corner (1.5 s)
     ring = 0.01 * np.exp(-5 * (t - 1.5)) * np.sin(40 * (t - 1.5)) * (t >= 1.5)
-    m = laws.sawtooth_metrics(t, r, lag + ring, [1.5], threshold=1e-3, margin=0.3)
+    m = metrics.sawtooth_metrics(t, r, lag + ring, [1.5], threshold=1e-3, margin=0.3)
     assert m["ramp_error_rising"] == pytest.approx(0.02)
     assert m["ramp_error_falling"] == pytest.approx(-0.02, abs=2e-4)
     assert m["sign_changes_per_corner"] == [1]
-    m2 = laws.sawtooth_metrics(t, r, ring, [1.5], threshold=1e-3, margin=0.3)
+    m2 = metrics.sawtooth_metrics(t, r, ring, [1.5], threshold=1e-3, margin=0.3)
     assert m2["sign_changes_max"] > 3
     assert m2["corner_error_peak"] == pytest.approx(np.abs(ring).max())
 
@@ -304,14 +304,14 @@ def test_corner_oscillations_and_sawtooth_metrics():
 def test_path_deviation():
     square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])
     pts = np.array([[0.5, 0.2], [1.3, 0.5], [2.0, 2.0], [0.9, 0.1]])
-    np.testing.assert_allclose(laws.path_deviation(pts, square),
+    np.testing.assert_allclose(metrics.path_deviation(pts, square),
                                [0.2, 0.3, math.sqrt(2.0), 0.1], atol=1e-12)
 
 
 def test_blend_lines_are_the_splines_lines():
     wp = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [2.0, 1.0]])
     a, n = 4.0, 4000
-    lines = np.asarray(laws.blend_lines(wp, a, DT, n, speed=1.0))
+    lines = np.asarray(baselines.blend_lines(wp, a, DT, n, speed=1.0))
     spline = baselines.parabolic_blend(wp, a, DT, n, speed=1.0)
     plan = baselines.blend_plan(wp, a, speed=1.0)
     t = DT * np.arange(n + 1)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import lqtjax as lqt
-from lqtjax import baselines, laws
+from lqtjax import baselines, laws, metrics
 from lqtjax import references as refs
 
 DT = 1e-3
@@ -63,7 +63,7 @@ def test_tracks_accurately_except_near_corners(sec5):
     r, _, _, resp, _ = sec5
     ev = refs.lines_and_arcs_events()
     t, y = np.asarray(resp.t), np.asarray(resp.y)
-    dev = laws.path_deviation(y, np.asarray(r)[::10])
+    dev = metrics.path_deviation(y, np.asarray(r)[::10])
     near = np.abs(t - ev.corner) <= 0.3
     away = np.asarray(refs.away_from(resp.t, np.asarray(ev), 0.3)) & (t < ev.end)
     assert dev[near].max() > 0.02  # rounded: visibly inside the corner
@@ -127,7 +127,7 @@ def _simulate(params):
     out = {}
     for name, law in laws.hydraulic_laws(r, DT, params).items():
         s = laws.simulate_sampled(plant, law, r, DT, control_rate=100.0)
-        out[name] = laws.sawtooth_metrics(s.t, r, s.e, CORNERS, threshold=0.1 * lag, after=0.75)
+        out[name] = metrics.sawtooth_metrics(s.t, r, s.e, CORNERS, threshold=0.1 * lag, after=0.75)
     return lag, out
 
 
@@ -195,14 +195,14 @@ def test_lqt_nearly_agrees_with_splines_on_straight_lines():
     inner = np.min(np.abs(t[:, None] - via[None, 1:-1]), axis=1) <= 0.5
     a_max = float(np.max(np.abs(np.asarray(plain.u))[inner]))  # LQT's own corner acceleration
     spline = baselines.parabolic_blend(STRAIGHT, a_max, DT, n, speed=1.0)
-    lq = laws.future_reference_feedforward(laws.blend_lines(STRAIGHT, a_max, DT, n, speed=1.0),
+    lq = laws.future_reference_feedforward(baselines.blend_lines(STRAIGHT, a_max, DT, n, speed=1.0),
                                            DT, W5)
     dist = np.linalg.norm(np.asarray(lq.y) - np.asarray(spline.q), axis=1)
     assert dist.max() < 0.02
     far = np.min(np.abs(t[:, None] - via[None, :]), axis=1) > 0.5
     assert dist[far].max() < 1e-3
-    cut_l = laws.path_deviation(np.asarray(lq.y), STRAIGHT).max()
-    cut_s = laws.path_deviation(np.asarray(spline.q), STRAIGHT).max()
+    cut_l = metrics.path_deviation(np.asarray(lq.y), STRAIGHT).max()
+    cut_s = metrics.path_deviation(np.asarray(spline.q), STRAIGHT).max()
     assert dist.max() < 0.5 * min(cut_l, cut_s)
     assert float(jnp.max(jnp.abs(lq.u))) < 1.5 * a_max
 
@@ -220,7 +220,7 @@ def test_short_segments_defeat_splines_not_lqt():
     assert np.all(np.isfinite(u))
     assert np.max(np.abs(u)) < need  # smooth, and gentler than the blends would have to be
     assert np.max(np.abs(np.diff(u, axis=0))) / DT < 200.0  # bounded jerk: u is continuous
-    assert laws.path_deviation(np.asarray(lq.y), short).max() < 0.05
+    assert metrics.path_deviation(np.asarray(lq.y), short).max() < 0.05
     assert float(jnp.linalg.norm(lq.e[-1])) < 1e-3  # arrives
 
 
