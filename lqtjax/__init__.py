@@ -5,7 +5,9 @@ tracking": the Riccati pass (15)-(16), the adjoint (17)-(18) and the optimal tra
 reverse/forward ``lax.scan`` passes, batched over references and differentiable.
 """
 
-from lqtjax import are, baselines, references, systems
+import importlib
+
+from lqtjax import are, baselines, laws, metrics, plotting, references, systems
 from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
 from lqtjax.discretize import zoh
@@ -15,6 +17,17 @@ from lqtjax.systems import LinearSystem, rest_state
 from lqtjax.weights import Weights
 
 __version__ = "0.1.0"
+
+# Submodules that need MuJoCo MJX are imported on first use, so that ``import lqtjax`` (the core)
+# works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_models``.
+_LAZY = ("mjx_plants", "mjx_models")
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        return importlib.import_module(f"lqtjax.{name}")
+    raise AttributeError(f"module 'lqtjax' has no attribute {name!r}")
+
 
 __all__ = [
     "BlendInfeasibleError",
@@ -26,7 +39,12 @@ __all__ = [
     "are",
     "baselines",
     "feedforward",
+    "laws",
+    "metrics",
+    "mjx_models",
+    "mjx_plants",
     "parabolic_blend",
+    "plotting",
     "references",
     "rest_state",
     "solve",
