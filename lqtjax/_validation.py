@@ -57,7 +57,9 @@ def check_options(method, horizon, dt) -> float:
 
 def result_dtype(*arrays):
     """The floating dtype the solve runs in: the inputs' promoted dtype (default float if int)."""
-    dtype = jnp.result_type(*[a for a in arrays if a is not None])
+    # lists and Python numbers are weakly typed: they follow the arrays' dtype
+    arrays = [a for a in arrays if a is not None and not isinstance(a, list | tuple)]
+    dtype = jnp.result_type(*arrays)
     if jnp.issubdtype(dtype, jnp.complexfloating):
         raise TypeError(f"inputs must be real, got dtype {dtype} (system, weights, reference, x0)")
     if not jnp.issubdtype(dtype, jnp.floating):
