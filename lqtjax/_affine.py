@@ -68,3 +68,28 @@ def mv(M, v):
 def quad(M, v):
     """Quadratic forms ``v' M v`` of batch-last vectors: ``(i, i), (..., i, B) -> (..., B)``."""
     return jnp.sum(v * mv(M, v), axis=-2)
+
+
+def spd_solve(M, B):
+    """Solve ``M X = B`` for a small symmetric positive definite ``M (m, m)``, ``B (m, k)``.
+
+    An unrolled Cholesky factorisation written with elementwise operations, for use inside
+    ``lax.scan`` bodies: a library solve there is a separate kernel call per step (a cuSolver
+    call on a GPU, about 150 us a step on an H100), this fuses. For ``m > 8`` it falls back to
+    ``jnp.linalg.solve``.
+    """
+    m = M.shape[-1]
+    if m > 8:
+        return jnp.linalg.solve(M, B)
+    L = [[None] * m for _ in range(m)]
+    for j in range(m):
+        L[j][j] = jnp.sqrt(M[j, j] - sum(L[j][k] ** 2 for k in range(j)))
+        for i in range(j + 1, m):
+            L[i][j] = (M[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
+    y = []
+    for i in range(m):  # L y = B
+        y.append((B[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
+    x = [None] * m
+    for i in reversed(range(m)):  # L' x = y
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, m))) / L[i][i]
+    return jnp.stack(x)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from lqtjax import are
-from lqtjax._affine import mm
+from lqtjax._affine import mm, spd_solve
 from lqtjax.systems import LinearSystem
 from lqtjax.weights import Weights
 
@@ -117,10 +117,11 @@ def riccati_continuous(problem, n_steps: int) -> RiccatiSolution:
 
 
 def _discrete_gains(R_next, Ad, Bd, Pd):
-    M = Pd + Bd.T @ R_next @ Bd
-    G = -jnp.linalg.solve(M, Bd.T @ R_next @ Ad)
-    F = -jnp.linalg.solve(M, Bd.T)
-    return G, F
+    n = Ad.shape[0]
+    BR = mm(Bd.T, R_next)
+    M = Pd + mm(BR, Bd)
+    GF = -spd_solve(M, jnp.concatenate([mm(BR, Ad), Bd.T], axis=1))
+    return GF[:, :n], GF[:, n:]
 
 
 def riccati_discrete(problem, n_steps: int) -> RiccatiSolution:
@@ -144,8 +145,8 @@ def riccati_discrete(problem, n_steps: int) -> RiccatiSolution:
 
     def step(R_next, _):
         G, F = _discrete_gains(R_next, Ad, Bd, Pd)
-        Acl = Ad + Bd @ G
-        R = _symmetrise(Qd + G.T @ Pd @ G + Acl.T @ R_next @ Acl)
+        Acl = Ad + mm(Bd, G)
+        R = _symmetrise(Qd + mm(mm(G.T, Pd), G) + mm(mm(Acl.T, R_next), Acl))
         return R, (R, G, F)
 
     R_final = D.T @ W.S @ D
