@@ -19,8 +19,9 @@ from lqtjax.weights import Weights
 __version__ = "0.1.0"
 
 # Submodules that need MuJoCo MJX are imported on first use, so that ``import lqtjax`` (the core)
-# works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_models``.
-_LAZY = ("mjx_plants", "mjx_models")
+# works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_models``, ``lqt.tuning``
+# (which needs optax).
+_LAZY = ("mjx_plants", "mjx_models", "tuning")
 
 
 def __getattr__(name):
@@ -51,5 +52,6 @@ __all__ = [
     "solve_continuous_are",
     "solve_discrete_are",
     "systems",
+    "tuning",
     "zoh",
 ]
