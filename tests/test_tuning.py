@@ -184,9 +184,9 @@ def test_float32_stays_float32_and_finite():
 def test_second_call_does_not_recompile(lin):
     prob, _, held = lin
     tn.evaluate(prob, prob.init(), held)
-    size = tn._evaluate._cache_size()
+    size = tn._loop._evaluate._cache_size()
     tn.evaluate(prob, prob.init()._replace(log_q=prob.init().log_q + 1.0), held)
-    assert tn._evaluate._cache_size() == size
+    assert tn._loop._evaluate._cache_size() == size
 
 
 def test_hydraulic_paper_weights_are_the_law_41_43():
