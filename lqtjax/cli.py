@@ -2,7 +2,8 @@
 
 ``lqtjax generate``   solve a batch of references (a built-in §5 batch, or an ``.npz`` file) and
                       write ``trajectories.npz`` plus a PNG preview.
-``lqtjax reproduce``  run the paper reproduction (``experiments/reproduce_paper.py``).
+``lqtjax reproduce``  run the paper reproduction (``experiments/reproduce_paper.py``, on the
+                      linear models) and its MJX counterpart (``experiments/mjx_paper.py``).
 
 Every output file is written atomically (temporary file in the same folder, then ``os.replace``),
 so an interrupted run never leaves a partly written file.
@@ -131,16 +132,25 @@ def _find_experiment(name: str) -> Path:
                             "current folder: run from a checkout of the lqtjax repository")
 
 
+EXPERIMENTS = {"paper": "reproduce_paper.py", "mjx": "mjx_paper.py"}
+
+
+def _load_experiment(name: str):
+    path = _find_experiment(EXPERIMENTS[name])
+    spec = importlib.util.spec_from_file_location(f"lqtjax_experiment_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 def _reproduce(args) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    path = _find_experiment("reproduce_paper.py")
-    spec = importlib.util.spec_from_file_location("reproduce_paper", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["reproduce_paper"] = module
-    spec.loader.exec_module(module)
-    metrics = module.run(Path(args.out))
+    names = list(EXPERIMENTS) if args.only is None else [args.only]
+    modules = {name: _load_experiment(name) for name in names}  # fail early if one is missing
+    metrics = {name: module.run(Path(args.out)) for name, module in modules.items()}
     print(json.dumps(metrics, indent=2, default=float))
     return 0
 
@@ -163,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     gen.set_defaults(func=_generate)
     rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
     rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")
+    rep.add_argument("--only", choices=tuple(EXPERIMENTS), default=None,
+                     help="run one study: 'paper' (linear models, Figs 1-7) or 'mjx' (MuJoCo "
+                          "arms); default both")
     rep.set_defaults(func=_reproduce)
     return parser
 

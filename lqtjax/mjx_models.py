@@ -15,6 +15,8 @@ below are the model, independent of geom shapes.
   and the inertia coupling is between joints 2 and 3 only.
 * :func:`hydraulic_hinge_xml` -- one hinge about ``z`` with a given inertia, for checking the
   third-order joint model (7)-(9).
+* :data:`TWO_LINK_PATH` / :func:`two_link_path` -- the §5 reference (Fig. 1) placed in the
+  default 2-link arm's workspace.
 """
 
 from __future__ import annotations
@@ -22,6 +24,21 @@ from __future__ import annotations
 import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
+
+from lqtjax import references
+
+#: ``references.lines_and_arcs`` keywords that place the §5 "D" in the default 2-link arm's
+#: workspace: the paper's ``R = 0.5`` m, ``ds/dt = 1`` m/s and sharp corner at ``t = 1`` s, with
+#: sides of 0.25 m (the paper gives none; 0.5 m would make the D 1 m tall, beyond the 1.3 m
+#: reach). The D spans ``[-0.5, 0.5] x [0.45, 1.2]`` m: ``0.45 <= |p| <= 1.2`` m and
+#: ``|sin q2| >= 0.63`` along it (elbow ``+1``), far from the singularity ``sin q2 = 0``.
+TWO_LINK_PATH = {
+    "radius": 0.5,
+    "speed": 1.0,
+    "corner_time": 1.0,
+    "side_length": 0.25,
+    "start": (-0.5, 0.45),
+}
 
 _HEADER = """<mujoco model="{name}">
   <compiler angle="radian" inertiafromgeom="false"/>
@@ -62,10 +79,10 @@ def two_link_arm_xml(
     ``p = (l1 cos q1 + l2 cos(q1 + q2), l1 sin q1 + l2 sin(q1 + q2))`` in the plane ``z = 0``.
     Reach: ``|l1 - l2| <= |p| <= l1 + l2`` (0.1 m to 1.3 m by default); the Jacobian is singular at
     ``sin q2 = 0``. With the default links the box ``-0.6 <= x <= 0.6``, ``0.35 <= y <= 1.1``
-    keeps ``|sin q2| >= 0.5`` (``0.35 <= |p| <= 1.25``); e.g. the §5-style path: the line
-    ``(-0.5, 0.5) -> (0.5, 0.5)``, a sharp corner, then the arc of radius 0.5 about ``(0, 0.5)``
-    through ``(0, 1)`` (``|sin q2| >= 0.7``). A 1.5 m x 1 m box does not fit this arm; links of
-    1.0 m and 0.8 m hold ``-0.75 <= x <= 0.75``, ``0.5 <= y <= 1.5`` at ``|sin q2| >= 0.49``.
+    keeps ``|sin q2| >= 0.5`` (``0.35 <= |p| <= 1.25``); the §5 path :func:`two_link_path` spans
+    ``[-0.5, 0.5] x [0.45, 1.2]`` (``|sin q2| >= 0.63``). The 1 m x 1 m "D" of
+    ``references.lines_and_arcs``' defaults does not fit this arm; links of 1.0 m and 0.8 m hold
+    ``-0.75 <= x <= 0.75``, ``0.5 <= y <= 1.5`` at ``|sin q2| >= 0.49``.
 
     Args:
         l1, l2: link lengths in m.
@@ -180,3 +197,9 @@ def two_link_ik(p: ArrayLike, l1: float = 0.7, l2: float = 0.6, elbow: int = 1) 
     q2 = elbow * jnp.arccos(jnp.where(jnp.abs(c2) <= 1.0, c2, jnp.nan))
     q1 = jnp.arctan2(y, x) - jnp.arctan2(l2 * jnp.sin(q2), l1 + l2 * jnp.cos(q2))
     return jnp.stack([q1, q2], axis=-1)
+
+
+def two_link_path(dt: float, n_steps: int, **overrides) -> Array:
+    """The §5 lines-and-arc reference placed by :data:`TWO_LINK_PATH`, ``(n_steps+1, 2)`` in m;
+    the motion ends at ``t = 1 + 0.25 + pi/2 + 0.25 = 3.07`` s (``overrides`` replace keys)."""
+    return references.lines_and_arcs(dt, n_steps, **{**TWO_LINK_PATH, **overrides})

@@ -195,9 +195,10 @@ def test_hydraulic_hinge_is_the_third_order_model():
 
 def test_hydraulic_arm_holds_and_saturates():
     plant = mp.hydraulic_plant(u_max=0.3, payload=2.0)
-    nc, kp = 150, 12.0
+    nc, kp, k = 150, 12.0, mp.TR400_SERVOS[2][0]  # k: the waist servo's velocity gain K
     q0 = jnp.array([0.0, 0.3, 0.4])
-    target = q0 + jnp.array([0.5, 0.0, 0.0])  # waist step, shoulder/elbow hold against gravity
+    step = 0.5 * k / 1.5  # about 1 s of saturated slew for any K
+    target = q0 + jnp.array([step, 0.0, 0.0])  # waist step, shoulder/elbow hold against gravity
     ctrl = mp.AffineController(
         jnp.broadcast_to(-kp * jnp.eye(3), (nc + 1, 3, 3)),
         jnp.broadcast_to(kp * target, (nc + 1, 3)),
@@ -209,9 +210,9 @@ def test_hydraulic_arm_holds_and_saturates():
     # default initial pressures hold the arm: no acceleration in the first millisecond
     np.testing.assert_allclose(out.qd[1, 1:], 0.0, atol=1e-9)
     np.testing.assert_allclose(out.tau[0], plant.params.D_m * out.pressure[0], rtol=1e-12)
-    # the waist slews at the saturated speed K u_max = 0.45 rad/s, then settles
+    # the waist slews at the saturated speed K u_max (0.3 rad/s for K = 1), then settles
     slew = (out.q[800, 0] - out.q[200, 0]) / 0.6
-    assert abs(slew - 1.5 * 0.3) < 0.01 * 0.45, slew
+    assert abs(slew - k * 0.3) < 0.01 * k * 0.3, slew
     assert abs(out.q[-1, 0] - target[0]) < 0.01 and np.max(np.abs(out.q[:, 1:] - q0[1:])) < 0.05
 
 
@@ -274,6 +275,7 @@ def test_value_errors(two_link):
         mp.rollout(hyd, ctrl, jnp.zeros(3))
 
 
+@pytest.mark.slow
 def test_grad_and_jvp_match_finite_differences(two_link):
     n = 300
     t = DT * np.arange(n + 1)
