@@ -8,7 +8,7 @@ For each arm, a batch of references (vmap) through three jitted functions:
   (log q, log p per axis / joint).
 
 Arms: the 2-link arm under task-space computed torque (§5 path, 1 kHz controller,
-``mp.lqt_track``) and the 3-joint hydraulic arm under the §6 laws (``mp.servo_controller``,
+``mc.lqt_track``) and the 3-joint hydraulic arm under the §6 laws (``mc.servo_controller``,
 ``lqt_simplified``, 100 Hz controller). Every rollout is ``N`` plant steps of 1 ms. Reported:
 compile time (first call minus a steady call), run time, time per simulated step of the batch
 (``run / N``) and per rollout step (``run / (N * batch)``). Prints a table and writes JSON::
@@ -40,6 +40,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
+from lqtjax import mjx_control as mc  # noqa: E402
 from lqtjax import mjx_models  # noqa: E402
 from lqtjax import mjx_plants as mp  # noqa: E402
 
@@ -55,13 +56,13 @@ def two_link_case(batch: int, n: int):
 
     def one(theta, r, q0):
         w = lqt.Weights(Q=jnp.exp(theta[:2]), P=jnp.exp(theta[2:]))
-        _, out = mp.lqt_track(plant, w, r, q0, period=DT)
+        _, out = mc.lqt_track(plant, w, r, q0, period=DT)
         return jnp.mean(jnp.sum((out.p[:, :2] - r) ** 2, -1))
 
     theta = jnp.array([np.log(1e4)] * 2 + [0.0] * 2)
-    sol = lqt.solve(mp.tracking_system(plant), lqt.Weights(1e4, 1.0), r, DT,
-                    jax.vmap(lambda q: mp.tracking_state(plant, q))(q0), method="discrete")
-    ctrl = mp.lqt_controller(sol, DT)
+    sol = lqt.solve(mc.tracking_system(plant), lqt.Weights(1e4, 1.0), r, DT,
+                    jax.vmap(lambda q: mc.tracking_state(plant, q))(q0), method="discrete")
+    ctrl = mc.lqt_controller(sol, DT)
     roll = jax.vmap(mp.rollout, in_axes=(None, mp.AffineController(None, 0, DT), 0))
     return theta, (r, q0), one, lambda: roll(plant, ctrl, q0)
 
@@ -78,12 +79,12 @@ def hydraulic_case(batch: int, n: int):
 
     def one(theta, r, q0):
         w = lqt.Weights(Q=jnp.exp(theta[:3]), P=jnp.exp(theta[3:]))
-        ctrl = mp.servo_controller(plant, r, mp.TR400_JOINTS, "lqt_simplified", weights=w)
+        ctrl = mc.servo_controller(plant, r, mp.TR400_JOINTS, "lqt_simplified", weights=w)
         return jnp.mean(jnp.sum((mp.rollout(plant, ctrl, q0).q - r) ** 2, -1))
 
     kp = np.array([s.kp for s in mp.TR400_JOINTS])
     theta = jnp.concatenate([jnp.log(kp**2), jnp.zeros(3)])
-    ctrls = jax.vmap(lambda r: mp.servo_controller(plant, r))(r)
+    ctrls = jax.vmap(lambda r: mc.servo_controller(plant, r))(r)
     roll = jax.vmap(mp.rollout, in_axes=(None, 0, 0))
     return theta, (r, r[:, 0]), one, lambda: roll(plant, ctrls, r[:, 0])
 

@@ -34,6 +34,7 @@ import numpy as np
 
 import lqtjax as lqt
 from lqtjax import laws, metrics, mjx_models
+from lqtjax import mjx_control as mc
 from lqtjax import mjx_plants as mp
 from lqtjax import references as refs
 
@@ -106,7 +107,7 @@ def section5(out_dir: Path, written: list) -> dict:
         "matched": mp.computed_torque_plant("two_link", space="task", dt=DT),
         "payload": mp.computed_torque_plant("two_link", space="task", payload=payload, dt=DT),
     }
-    track = jax.jit(mp.lqt_track, static_argnames=("period", "method", "horizon"))
+    track = jax.jit(mc.lqt_track, static_argnames=("period", "method", "horizon"))
     t = DT * np.arange(n + 1)
     rr = np.asarray(r)
     near = np.abs(t - ev.corner) <= CORNER_MARGIN
@@ -200,17 +201,17 @@ def section6(out_dir: Path, written: list) -> dict:
     out = {"servos": [s._asdict() for s in mp.TR400_JOINTS], "control_rate_hz": 1 / PERIOD6,
            "ramp_lag_theory_45_rad": lag, "corners_s": corners, "laws": {}}
     runs = {}
-    for name in mp.SERVO_LAWS:
-        ctrl = mp.servo_controller(plant, r, mp.TR400_JOINTS, name, period=PERIOD6)
+    for name in mc.SERVO_LAWS:
+        ctrl = mc.servo_controller(plant, r, mp.TR400_JOINTS, name, period=PERIOD6)
         ro, wall = _timed(roll, plant, ctrl, r[0])
         q, pred = np.asarray(ro.q), _decoupled(ctrl, r)
-        ctrl_h = mp.servo_controller(plant, held, mp.TR400_JOINTS, name, period=PERIOD6)
+        ctrl_h = mc.servo_controller(plant, held, mp.TR400_JOINTS, name, period=PERIOD6)
         q_h = np.asarray(roll(plant, ctrl_h, held[0]).q)
         pred_h = _decoupled(ctrl_h, held)
         m = metrics.sawtooth_metrics(t, r[:, 0], r[:, 0] - q[:, 0], corners, threshold=0.1 * lag,
                                   after=0.75)
         out["laws"][name] = {
-            "equations": mp.SERVO_LAWS[name],
+            "equations": mc.SERVO_LAWS[name],
             "joint_tracking_error_rad": [_errors(r[:, i] - q[:, i]) for i in range(3)],
             "decoupled_prediction_error_rad": [_errors(r[:, i] - pred[:, i]) for i in range(3)],
             "coupling_q_minus_prediction_rad": [_errors(q[:, i] - pred[:, i]) for i in range(3)],

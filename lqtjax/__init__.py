@@ -19,9 +19,10 @@ from lqtjax.weights import Weights
 __version__ = "0.1.0"
 
 # Submodules that need MuJoCo MJX are imported on first use, so that ``import lqtjax`` (the core)
-# works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_models``, ``lqt.tuning``
+# works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_control``, ``lqt.mjx_models``,
+# ``lqt.tuning``
 # (which needs optax).
-_LAZY = ("mjx_plants", "mjx_models", "tuning")
+_LAZY = ("mjx_control", "mjx_models", "mjx_plants", "tuning")
 
 
 def __getattr__(name):
@@ -42,6 +43,7 @@ __all__ = [
     "feedforward",
     "laws",
     "metrics",
+    "mjx_control",
     "mjx_models",
     "mjx_plants",
     "parabolic_blend",

@@ -13,13 +13,14 @@ import scipy.linalg as sl
 
 import lqtjax as lqt
 from lqtjax import laws, mjx_models
+from lqtjax import mjx_control as mc
 from lqtjax import mjx_plants as mp
 from lqtjax import references as refs
 
 DT = 1e-3
 W5 = lqt.Weights(Q=1e4, P=1.0)  # §5: q = 1e4, p = 1, s = 0
 D_PATH = mjx_models.TWO_LINK_PATH  # the §5 "D" in the 2-link workspace (see there)
-track = jax.jit(mp.lqt_track, static_argnames=("period", "method", "horizon"))
+track = jax.jit(mc.lqt_track, static_argnames=("period", "method", "horizon"))
 rollout = jax.jit(mp.rollout)
 
 
@@ -112,7 +113,7 @@ def test_hydraulic_hinge_matches_third_order_model(hinge, reference, law):
         r = jnp.full((n + 1, 1), 0.2).at[:100].set(0.0)
     else:
         r = refs.sawtooth(DT, n, slope=0.5, amplitude=0.5, lead_in=0.2)
-    ctrl = mp.servo_controller(plant, r, [servo], law, period=1e-2)
+    ctrl = mc.servo_controller(plant, r, [servo], law, period=1e-2)
     out = rollout(plant, ctrl, jnp.zeros(1), pressure0=jnp.zeros(1))
     z = _third_order_loop(servo, ctrl, 10)
     scale = float(jnp.max(jnp.abs(r)))
@@ -126,7 +127,7 @@ def test_hydraulic_hinge_matches_third_order_model(hinge, reference, law):
 def _task_loss(task_plant, r, q0):
     def loss(theta):  # theta = [log q_x, log q_y, log p_x, log p_y]
         w = lqt.Weights(Q=jnp.exp(theta[:2]), P=jnp.exp(theta[2:]))
-        _, out = mp.lqt_track(task_plant, w, r, q0, period=DT)
+        _, out = mc.lqt_track(task_plant, w, r, q0, period=DT)
         e = out.p[:, :2] - r
         return jnp.mean(jnp.sum(e**2, -1)) + 1e-7 * jnp.mean(jnp.sum(out.u**2, -1))
 
@@ -177,7 +178,7 @@ def test_hydraulic_gradient_wrt_weights_matches_finite_differences(arm):
 
     def loss(theta):  # theta = [log q_1..3, log p_1..3] of (40); Kp_i = sqrt(q_i / p_i)
         w = lqt.Weights(Q=jnp.exp(theta[:3]), P=jnp.exp(theta[3:]))
-        ctrl = mp.servo_controller(arm, r, mp.TR400_JOINTS, "lqt_simplified", weights=w)
+        ctrl = mc.servo_controller(arm, r, mp.TR400_JOINTS, "lqt_simplified", weights=w)
         out = mp.rollout(arm, ctrl, r[0])
         return jnp.mean(jnp.sum((out.q - r) ** 2, -1))
 
@@ -192,7 +193,7 @@ def test_vmap_over_references_equals_loop(task_plant):
     q0s = mjx_models.two_link_ik(rs[:, 0])
 
     def one(r, q):
-        return mp.lqt_track(task_plant, W5, r, q, period=DT, method="discrete")
+        return mc.lqt_track(task_plant, W5, r, q, period=DT, method="discrete")
 
     sols, outs = jax.jit(jax.vmap(one))(rs, q0s)
     assert outs.p.shape == (3, n + 1, 3) and sols.G.shape == (3, n + 1, 2, 4)
@@ -206,26 +207,26 @@ def test_bad_inputs(task_plant, arm):
     r = refs.lines_and_arcs(DT, 20, **D_PATH)
     q0 = mjx_models.two_link_ik(r[0])
     with pytest.raises(ValueError, match="no joint named 'wrist'"):
-        mp.joint_dof("two_link", "wrist")
-    assert mp.joint_dof("hydraulic_arm", "elbow") == 2
+        mc.joint_dof("two_link", "wrist")
+    assert mc.joint_dof("hydraulic_arm", "elbow") == 2
     with pytest.raises(ValueError, match=r"reference must have shape \(N\+1, 2\) for this arm"):
-        mp.lqt_track(task_plant, W5, jnp.zeros((21, 3)), q0, period=DT)
+        mc.lqt_track(task_plant, W5, jnp.zeros((21, 3)), q0, period=DT)
     with pytest.raises(ValueError, match=r"reference must have shape \(N\+1, 3\) for this arm"):
-        mp.servo_controller(arm, jnp.zeros((101, 1)))
+        mc.servo_controller(arm, jnp.zeros((101, 1)))
     with pytest.raises(ValueError, match=r"one laws\.ServoParams per joint"):
-        mp.servo_controller(arm, jnp.zeros((101, 3)), mp.TR400_JOINTS[:2])
+        mc.servo_controller(arm, jnp.zeros((101, 3)), mp.TR400_JOINTS[:2])
     with pytest.raises(ValueError, match="integer multiple of the plant step"):
-        mp.lqt_track(task_plant, W5, r, q0, period=1.5e-3)
+        mc.lqt_track(task_plant, W5, r, q0, period=1.5e-3)
     with pytest.raises(ValueError, match="integer multiple of the plant step"):
-        mp.servo_controller(arm, jnp.zeros((101, 3)), period=1.05e-2)
+        mc.servo_controller(arm, jnp.zeros((101, 3)), period=1.05e-2)
     with pytest.raises(ValueError, match="law must be one of"):
-        mp.servo_controller(arm, jnp.zeros((101, 3)), law="pid")
+        mc.servo_controller(arm, jnp.zeros((101, 3)), law="pid")
     with pytest.raises(ValueError, match="measurement='position'"):
-        mp.servo_controller(mp.hydraulic_plant(measurement="full"), jnp.zeros((101, 3)))
+        mc.servo_controller(mp.hydraulic_plant(measurement="full"), jnp.zeros((101, 3)))
     with pytest.raises(TypeError, match="needs a computed_torque_plant"):
-        mp.lqt_track(arm, W5, jnp.zeros((21, 3)), jnp.zeros(3), period=DT)
-    sol = lqt.solve(mp.tracking_system(task_plant), W5, r, DT)
+        mc.lqt_track(arm, W5, jnp.zeros((21, 3)), jnp.zeros(3), period=DT)
+    sol = lqt.solve(mc.tracking_system(task_plant), W5, r, DT)
     with pytest.raises(ValueError, match="stride must be a positive int dividing N = 20"):
-        mp.lqt_controller(sol, 3 * DT, stride=3)
-    coarse = mp.lqt_controller(sol, 5 * DT, stride=5)
+        mc.lqt_controller(sol, 3 * DT, stride=3)
+    coarse = mc.lqt_controller(sol, 5 * DT, stride=5)
     assert coarse.gains.shape == (5, 2, 4) and coarse.feedforward.shape == (5, 2)
