@@ -24,12 +24,10 @@ so); ``process_maxrss_gb`` is the process's peak RSS after each row.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import resource
 import statistics
-import tempfile
 import time
 from pathlib import Path
 
@@ -43,6 +41,7 @@ import lqtjax as lqt  # noqa: E402
 from lqtjax import mjx_control as mc  # noqa: E402
 from lqtjax import mjx_models  # noqa: E402
 from lqtjax import mjx_plants as mp  # noqa: E402
+from lqtjax.cli import save_json  # noqa: E402
 
 DT = 1e-3
 
@@ -153,12 +152,7 @@ def main(argv=None):
                     "device": str(jax.devices()[0]), "jax": jax.__version__},
         "dt": DT, "N": n, "notes": notes, "rows": rows,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(report, f, indent=2)
-    os.replace(tmp, out)
+    out = save_json(Path(args.out), report)
     for note in notes:
         print(note)
     print(f"wrote {out}")

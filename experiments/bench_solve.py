@@ -10,12 +10,10 @@ few references) as the baseline ratio. Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import statistics
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import scipy_lqt  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
+from lqtjax.cli import save_json  # noqa: E402
 
 DT, N, Q, P = 1e-3, 4000, 1e4, 1.0
 
@@ -107,12 +106,7 @@ def main(argv=None):
         "scipy_rel_u_difference_float64_continuous": {str(k): v for k, v in accuracy.items()},
         "rows": rows,
     }
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(report, f, indent=2)
-    os.replace(tmp, out)
+    out = save_json(Path(args.out), report)
     print(f"scipy solve_ivp: {baseline} s per reference; relative u difference {accuracy}")
     print(f"wrote {out}")
 

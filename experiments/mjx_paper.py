@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -33,10 +31,11 @@ import jax.numpy as jnp
 import numpy as np
 
 import lqtjax as lqt
-from lqtjax import laws, metrics, mjx_models
+from lqtjax import laws, metrics, mjx_models, plotting
 from lqtjax import mjx_control as mc
 from lqtjax import mjx_plants as mp
 from lqtjax import references as refs
+from lqtjax.cli import save_json
 
 DT = 1e-3  # [s] plant step; also the §5 controller period
 W5 = lqt.Weights(Q=1e4, P=1.0)  # §5: s = 0, p = 1, q = 1e4
@@ -60,36 +59,6 @@ def _timed(f, *args, repeat: int = 3):
         jax.block_until_ready(f(*args))
         best = min(best, time.perf_counter() - t0)
     return out, best
-
-
-def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=110)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def _figure(nrows: int, figsize):
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=figsize, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, 1, squeeze=False)[:, 0]
-
-
-def _write_json(obj, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".json", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
 
 
 # ----------------------------------------------------------------------------- §5
@@ -137,7 +106,7 @@ def section5(out_dir: Path, written: list) -> dict:
 
 
 def _figures5(out_dir, written, t, r, y, u_ideal, runs, ev):
-    fig, (ax,) = _figure(1, (5.5, 5.0))
+    fig, (ax,) = plotting.figure(1, sharex=False, figsize=(5.5, 5.0))
     ax.plot(r[:, 0], r[:, 1], ":", color="0.4", lw=1.2, label="reference r")
     ax.plot(y[:, 0], y[:, 1], "-", lw=2.4, alpha=0.5, label="ideal linear (lqt.solve)")
     ax.plot(*runs["matched"][0].T, "--", lw=1.2, label="MJX, matched")
@@ -146,8 +115,8 @@ def _figures5(out_dir, written, t, r, y, u_ideal, runs, ev):
            title="Fig. 2 (MJX): xy response, task-space computed torque")
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    written.append(_save(fig, out_dir / "fig2_mjx_xy.png"))
-    fig, axes = _figure(2, (6.5, 5.5))
+    written.append(plotting.save(fig, out_dir / "fig2_mjx_xy.png"))
+    fig, axes = plotting.figure(2, sharex=False, figsize=(6.5, 5.5))
     for i, ax in enumerate(axes):
         ax.plot(t, u_ideal[:, i], "-", lw=2.4, alpha=0.5, label="ideal linear")
         ax.plot(t, runs["matched"][1][:, i], "--", lw=1.2, label="MJX, matched")
@@ -159,7 +128,7 @@ def _figures5(out_dir, written, t, r, y, u_ideal, runs, ev):
     axes[0].legend(fontsize=8)
     axes[0].set_title("Fig. 3 (MJX): control variables (feedforward from future r)")
     axes[1].set_xlabel("t [s]")
-    written.append(_save(fig, out_dir / "fig3_mjx_controls.png"))
+    written.append(plotting.save(fig, out_dir / "fig3_mjx_controls.png"))
 
 
 # ----------------------------------------------------------------------------- §6
@@ -241,7 +210,7 @@ _TITLES6 = {
 def _figures6(out_dir, written, t, r, runs, corners):
     for name, (q, pred) in runs.items():
         file, title = _TITLES6[name]
-        fig, (a0, a1, a2) = _figure(3, (6.5, 7.5))
+        fig, (a0, a1, a2) = plotting.figure(3, sharex=False, figsize=(6.5, 7.5))
         a0.plot(t, r[:, 0], ":", color="0.3", lw=1.2, label="reference r1")
         a0.plot(t, q[:, 0], "-", lw=1.3, label="MJX arm q1")
         a0.plot(t, pred[:, 0], "--", lw=1.1, label="decoupled (7)-(9) prediction")
@@ -259,7 +228,7 @@ def _figures6(out_dir, written, t, r, runs, corners):
             for c in corners:
                 ax.axvline(c, color="0.6", lw=0.8, ls=":")
         a0.set_title(title)
-        written.append(_save(fig, out_dir / file))
+        written.append(plotting.save(fig, out_dir / file))
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -276,7 +245,7 @@ def run(out_dir: Path) -> dict:
     metrics["section6"] = section6(out_dir, written)
     metrics["runtime_s"] = time.perf_counter() - t0
     metrics["figures"] = [p.name for p in written]
-    _write_json(metrics, out_dir / "mjx_metrics.json")
+    save_json(out_dir / "mjx_metrics.json", metrics)
     return metrics
 
 

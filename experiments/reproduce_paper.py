@@ -17,9 +17,6 @@ Usage: ``python -m experiments.reproduce_paper --out results/paper``.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -29,6 +26,7 @@ import numpy as np
 import lqtjax as lqt
 from lqtjax import baselines, laws, metrics, plotting
 from lqtjax import references as refs
+from lqtjax.cli import save_json
 
 DT = 1e-3  # [s] grid of the off-line computations and of the plant simulation
 W5 = lqt.Weights(Q=1e4, P=1.0)  # §5: s = 0, p = 1, q = 1e4
@@ -232,19 +230,6 @@ def _short_segments(out_dir: Path, a_max: float, speed: float, written: list) ->
 # ----------------------------------------------------------------------------- entry
 
 
-def _write_json(obj, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 DEFINITIONS = {
     "section5.bandwidth_rad_s_eigenvalues": "max |eig(A + B G(t0))| of the LQ loop",
     "section5.bandwidth_rad_s_minus3db": "-3 dB frequency of u = G(t0) (x - [r; 0]), r -> y",
@@ -287,7 +272,7 @@ def run(out_dir: Path) -> dict:
     metrics["definitions"] = DEFINITIONS
     metrics["runtime_s"] = time.perf_counter() - start
     metrics["figures"] = [p.name for p in written]
-    _write_json(metrics, out_dir / "paper_metrics.json")
+    save_json(out_dir / "paper_metrics.json", metrics)
     return metrics
 
 

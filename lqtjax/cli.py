@@ -61,18 +61,29 @@ def load_references(path: Path):
     return ref, dt, x0
 
 
-def save_npz(path: Path, **arrays) -> Path:
-    """Write an ``.npz`` atomically; returns ``path``."""
+def _atomic_write(path: Path, write, mode: str = "wb") -> Path:
+    """Write ``path`` through ``write(file)`` into a temporary file, then rename it into place."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
+        with os.fdopen(fd, mode) as f:
+            write(f)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def save_npz(path: Path, **arrays) -> Path:
+    """Write an ``.npz`` atomically; returns ``path``."""
+    return _atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def save_json(path: Path, obj) -> Path:
+    """Write ``obj`` as indented JSON atomically (NumPy scalars as floats); returns ``path``."""
+    return _atomic_write(path, lambda f: json.dump(obj, f, indent=2, default=float), mode="w")
 
 
 def _generate(args) -> int:

@@ -23,7 +23,8 @@ from jax.typing import ArrayLike
 _STYLES = ("-", "--", "-.", ":")
 
 
-def _figure(nrows: int = 1, figsize=(6.0, 4.5), sharex: bool = True):
+def figure(nrows: int = 1, figsize=(6.0, 4.5), sharex: bool = True):
+    """A matplotlib ``Figure`` (Agg, no pyplot) with ``nrows`` stacked axes: ``(fig, axes)``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -33,7 +34,7 @@ def _figure(nrows: int = 1, figsize=(6.0, 4.5), sharex: bool = True):
     return fig, axes
 
 
-def _save(fig, path) -> Path:
+def save(fig, path) -> Path:
     """Write ``fig`` as PNG to ``path`` atomically; return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -70,7 +71,7 @@ def plot_xy(curves: Mapping[str, ArrayLike], path, *, title: str | None = None,
     Returns:
         ``Path`` of the PNG.
     """
-    fig, (ax,) = _figure(figsize=(5.5, 5.0))
+    fig, (ax,) = figure(figsize=(5.5, 5.0))
     for i, (label, c) in enumerate(curves.items()):
         c = _xy(c, f"curves[{label!r}]")
         ax.plot(c[:, 0], c[:, 1], _STYLES[i % len(_STYLES)], lw=1.5, label=label)
@@ -85,7 +86,7 @@ def plot_xy(curves: Mapping[str, ArrayLike], path, *, title: str | None = None,
         ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_controls(t: ArrayLike, u: ArrayLike, path, *, labels: Sequence[str] | None = None,
@@ -105,7 +106,7 @@ def plot_controls(t: ArrayLike, u: ArrayLike, path, *, labels: Sequence[str] | N
     """
     t, u = np.asarray(t, float), np.asarray(u, float).reshape(len(t), -1)
     labels = labels or [f"u{i + 1}" for i in range(u.shape[1])]
-    fig, (ax,) = _figure(figsize=(6.5, 4.0))
+    fig, (ax,) = figure(figsize=(6.5, 4.0))
     for i in range(u.shape[1]):
         ax.plot(t, u[:, i], _STYLES[i % len(_STYLES)], lw=1.3, label=labels[i])
     for ev in events:
@@ -117,7 +118,7 @@ def plot_controls(t: ArrayLike, u: ArrayLike, path, *, labels: Sequence[str] | N
     ax.legend(loc="best", fontsize=8)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_joint_tracking(t: ArrayLike, reference: ArrayLike, response: ArrayLike, path, *,
@@ -140,7 +141,7 @@ def plot_joint_tracking(t: ArrayLike, reference: ArrayLike, response: ArrayLike,
     r, y = (np.asarray(a, float).reshape(len(t), -1)[:, 0] for a in (reference, response))
     e = r - y if error is None else np.asarray(error, float).reshape(len(t), -1)[:, 0]
     m = np.ones(t.shape, bool) if window is None else (t >= window[0]) & (t <= window[1])
-    fig, (a0, a1) = _figure(2, figsize=(6.5, 5.5))
+    fig, (a0, a1) = figure(2, figsize=(6.5, 5.5))
     a0.plot(t[m], r[m], "--", lw=1.2, label="reference r")
     a0.plot(t[m], y[m], "-", lw=1.4, label="response q")
     a0.set_ylabel(f"q [{units}]")
@@ -156,7 +157,7 @@ def plot_joint_tracking(t: ArrayLike, reference: ArrayLike, response: ArrayLike,
                 ax.axvline(c, color="0.6", lw=0.8, ls=":")
     if title:
         a0.set_title(title)
-    return _save(fig, path)
+    return save(fig, path)
 
 
 def plot_xy_paths(paths: ArrayLike, references: ArrayLike | None = None, path=None, *,
@@ -181,7 +182,7 @@ def plot_xy_paths(paths: ArrayLike, references: ArrayLike | None = None, path=No
     R = None if references is None else np.asarray(references, float).reshape(-1, *P.shape[1:])
     if R is not None and R.shape[0] != P.shape[0]:
         raise ValueError(f"references must match paths {P.shape}, got {np.shape(references)}")
-    fig, (ax,) = _figure(figsize=(5.5, 5.0))
+    fig, (ax,) = figure(figsize=(5.5, 5.0))
     for b in range(min(P.shape[0], max_paths)):
         color = f"C{b % 10}"
         ax.plot(P[b, :, 0], P[b, :, 1], "-", lw=1.3, color=color)
@@ -193,4 +194,4 @@ def plot_xy_paths(paths: ArrayLike, references: ArrayLike | None = None, path=No
     ax.grid(True, alpha=0.3)
     if title:
         ax.set_title(title)
-    return _save(fig, path)
+    return save(fig, path)
