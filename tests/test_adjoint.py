@@ -10,7 +10,7 @@
 """
 
 import numpy as np
-import scipy.linalg
+from exact import QP, foh_maps
 
 import lqtjax as lqt
 
@@ -58,17 +58,6 @@ def test_single_integrator_adjoint_42_43():
     assert e[(t > 0.45) & (t < 0.55)].max() > 1e-3  # ... and the corner is rounded
 
 
-def foh_maps(A, B, h):
-    """Exact step of x' = A x + B u for u linear on [0, h]: x1 = Ad x0 + G0 u0 + G1 u1."""
-    n, m = B.shape
-    M = np.zeros((n + 2 * m, n + 2 * m))
-    M[:n, :n], M[:n, n:n + m] = A * h, B * h
-    M[n:n + m, n + m:] = np.eye(m)
-    E = scipy.linalg.expm(M)
-    Ad, Gb, Gc = E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
-    return Ad, Gb - Gc, Gc
-
-
 def test_double_integrator_adjoint_35_38():
     q, p, dt, t_f = 1e4, 1.0, 1e-3, 1.0
     g1, g2 = -np.sqrt(q / p), -np.sqrt(2 * np.sqrt(q / p))
@@ -95,24 +84,8 @@ N_STATES, N_INPUTS, N_OUTPUTS, DT, N = 4, 2, 3, 0.05, 40  # as tests/test_solve_
 
 
 def qp_value(A, B, D, Q, P, S, r, x0, dt):
-    """min_u J_d by the stacked normal equations (NumPy)."""
-    n, m = B.shape
-    Mb = np.zeros((n + m, n + m))
-    Mb[:n, :n], Mb[:n, n:] = A, B
-    E = scipy.linalg.expm(Mb * dt)
-    Ad, Bd = E[:n, :n], E[:n, n:]
-    Nn = r.shape[0] - 1
-    Phi = np.vstack([np.linalg.matrix_power(Ad, k) for k in range(Nn + 1)])
-    Gam = np.zeros(((Nn + 1) * n, Nn * m))
-    for k in range(1, Nn + 1):
-        for j in range(k):
-            Gam[k * n:(k + 1) * n, j * m:(j + 1) * m] = np.linalg.matrix_power(Ad, k - 1 - j) @ Bd
-    DG = np.kron(np.eye(Nn + 1), D) @ Gam
-    Wy = scipy.linalg.block_diag(*([dt * Q] * Nn + [S]))
-    resid0 = r.reshape(-1) - np.kron(np.eye(Nn + 1), D) @ Phi @ x0
-    H = DG.T @ Wy @ DG + np.kron(np.eye(Nn), dt * P)
-    g = DG.T @ Wy @ resid0
-    return 0.5 * resid0 @ Wy @ resid0 - 0.5 * g @ np.linalg.solve(H, g)
+    """min_u J_d of the stacked problem."""
+    return QP(A, B, D, Q, P, S, r, x0, dt).J
 
 
 def test_discrete_value_gradient_is_R0_x0_plus_h0():

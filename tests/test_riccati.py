@@ -10,21 +10,13 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.linalg
+from exact import zoh_np
 
 import lqtjax as lqt
 
 Q_PAPER, P_PAPER = 1e4, 1.0
 G1 = -np.sqrt(Q_PAPER / P_PAPER)
 G2 = -np.sqrt(2.0 * np.sqrt(Q_PAPER / P_PAPER))
-
-
-def zoh_np(A, B, dt):
-    """Zero-order hold by SciPy's expm of the block matrix."""
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:n, :n], E[:n, n:]
 
 
 def dare_gain(X, Ad, Bd, Pd):

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.linalg
+from exact import foh_maps
 
 import lqtjax as lqt
 
@@ -159,17 +160,6 @@ def test_cost_matches_scipy_and_value_function(case):
 
 
 # ------------------------------------------------------------------------------ optimality
-def foh_maps(A, B, h):
-    """Exact step of x' = A x + B u for u linear on [0, h]: x1 = Ad x0 + G0 u0 + G1 u1."""
-    n, m = B.shape
-    M = np.zeros((n + 2 * m, n + 2 * m))
-    M[:n, :n], M[:n, n:n + m] = A * h, B * h
-    M[n:n + m, n + m:] = np.eye(m)
-    E = scipy.linalg.expm(M)
-    Ad, Gb, Gc = E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
-    return Ad, Gb - Gc, Gc  # u(s) = u0 + (u1 - u0) s / h
-
-
 def cost_of_control(system, Q, P, S, r_fun, x0, t, U, substeps=4):
     """J of (12) for the control interpolated linearly between samples U (..., N+1, m): x by
     the exact first-order hold on a grid dt/substeps, the integral by composite Simpson."""

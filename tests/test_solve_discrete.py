@@ -7,20 +7,12 @@ x = Phi x0 + Gamma u; the optimum solves the normal equations.
 
 import numpy as np
 import pytest
-import scipy.linalg
+from exact import QP
 
 import lqtjax as lqt
 
 # shared with tests/test_riccati.py::test_discrete_R_equals_textbook_recursion (one compilation)
 N_STATES, N_INPUTS, N_OUTPUTS, DT, N = 4, 2, 3, 0.05, 40
-
-
-def zoh_np(A, B, dt):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:n, :n], E[:n, n:]
 
 
 def random_problem(seed):
@@ -54,36 +46,6 @@ def cost_d(D, Q, P, S, r, x, U, dt):
     run = np.einsum("...ki,ij,...kj->...", e[..., :-1, :], Q, e[..., :-1, :])
     run = run + np.einsum("...ki,ij,...kj->...", U, P, U)
     return 0.5 * dt * run + 0.5 * np.einsum("...i,ij,...j->...", e[..., -1, :], S, e[..., -1, :])
-
-
-class QP:
-    """The stacked problem: x = Phi x0 + Gamma U, J(U) = 1/2 U'HU - g'U + c."""
-
-    def __init__(self, A, B, D, Q, P, S, r, x0, dt):
-        n, m = B.shape
-        Ad, Bd = zoh_np(A, B, dt)
-        Nn = r.shape[0] - 1
-        Phi = np.zeros(((Nn + 1) * n, n))
-        Gam = np.zeros(((Nn + 1) * n, Nn * m))
-        Ak = np.eye(n)
-        for k in range(Nn + 1):
-            Phi[k * n:(k + 1) * n] = Ak
-            Ak = Ad @ Ak
-            for j in range(k):
-                Gam[k * n:(k + 1) * n, j * m:(j + 1) * m] = (
-                    np.linalg.matrix_power(Ad, k - 1 - j) @ Bd)
-        Dbig = np.kron(np.eye(Nn + 1), D)
-        Wy = scipy.linalg.block_diag(*([dt * Q] * Nn + [S]))
-        Wu = np.kron(np.eye(Nn), dt * P)
-        DG = Dbig @ Gam
-        self.H = DG.T @ Wy @ DG + Wu
-        resid0 = r.reshape(-1) - Dbig @ Phi @ x0  # e when U = 0
-        self.g = DG.T @ Wy @ resid0
-        self.c = 0.5 * resid0 @ Wy @ resid0
-        self.U = np.linalg.solve(self.H, self.g).reshape(Nn, m)
-        self.x = (Phi @ x0 + Gam @ self.U.reshape(-1)).reshape(Nn + 1, n)
-        self.J = self.c - 0.5 * self.g @ self.U.reshape(-1)
-        self.Ad, self.Bd = Ad, Bd
 
 
 @pytest.fixture(scope="module")
