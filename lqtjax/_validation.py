@@ -15,14 +15,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from lqtjax import are
+from lqtjax.schemes import CONTINUOUS_RHO_DT_MAX
 from lqtjax.systems import LinearSystem
 from lqtjax.weights import Weights
 
 METHODS = ("continuous", "discrete")
-HORIZONS = ("finite", "infinite")
-# RK4's stability interval on the negative real axis is about 2.785; the Riccati equation's
-# linearisation has eigenvalues l_i + l_j of the closed loop, i.e. up to twice the fastest mode.
-RK4_STABILITY = 2.785
+HORIZONS = ("finite", "infinite", "infinite_paper")
 
 
 def concrete(x) -> np.ndarray | None:
@@ -147,7 +145,7 @@ def check_values(system, W: Weights, reference, x0, dt: float, method: str, hori
     if A is None or B is None or D is None:
         return
     Qx = D.T @ Q @ D
-    if horizon == "infinite":
+    if horizon != "finite":
         if not are.is_stabilizable(A, B):
             raise ValueError("(system.A, system.B) is not stabilisable: horizon='infinite' needs "
                              "every mode with Re(lambda) >= 0 to be controllable")
@@ -162,10 +160,11 @@ def check_values(system, W: Weights, reference, x0, dt: float, method: str, hori
     if method == "continuous":
         H = np.block([[A, -B @ np.linalg.solve(P, B.T)], [-Qx, -A.T]])
         rho = float(np.max(np.abs(np.linalg.eigvals(H.astype(np.float64)))))
-        if 2.0 * rho * dt > RK4_STABILITY:
+        bound = CONTINUOUS_RHO_DT_MAX[np.dtype(A.dtype).itemsize]
+        if rho * dt > bound:
             raise ValueError(
-                f"dt={dt} is too large for method='continuous': the fastest mode of the Riccati "
-                f"equation is {2 * rho:.4g} rad/s and fixed-step RK4 needs dt < "
-                f"{RK4_STABILITY / (2 * rho):.3g} (and much smaller to be accurate); reduce dt "
-                "or use method='discrete'"
+                f"dt={dt} is too large for method='continuous' in {np.dtype(A.dtype).name}: the "
+                f"fastest mode of the Hamiltonian is {rho:.4g} rad/s, and the exact step is "
+                f"accurate only for rho*dt <= {bound} (dt <= {bound / rho:.3g}); reduce dt, "
+                "solve in float64, or use method='discrete'"
             )

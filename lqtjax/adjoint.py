@@ -1,94 +1,41 @@
 """The adjoint pass: h(t) of (17)-(18) backward in time, one per reference.
 
-Continuous: dh/dt = -(A + B G)' h + D' Q r (17), h(t_f) = -D' S r(t_f) (18), integrated by RK4 with
-r a straight line between samples. Discrete: h_k = (Ad + Bd G_k)' h_{k+1} - dt D' Q r_k,
-h_N = -D' S r_N. For ``horizon="infinite"``, h(t_f) = 0. Both are the linear recursion
-``h_k = Phi_k h_{k+1} + Gam_k [r_k; r_{k+1}]`` whose matrices are built once per Riccati pass
-(and shared by every reference of a batch).
+``h_k = Phi_k' h_{k+1} + c_k`` with the step matrices of :mod:`lqtjax.maps`, from the terminal
+condition: ``h_N = -D' S r_N`` (18) for a finite horizon; for ``horizon="infinite"`` the
+adjoint's steady state for the reference held at ``r_N`` (so that a held reference is tracked to
+the end); for ``horizon="infinite_paper"`` the paper's ``h(t_f) = 0`` (43).
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
-import jax
 import jax.numpy as jnp
 from jax import Array
 
-from lqtjax._affine import bmv, linear_maps, mm
-from lqtjax.riccati import RiccatiSolution, rk4
+from lqtjax._affine import bmv, mv
 
 
-class AdjointMaps(NamedTuple):
-    """``h_k = Phi[k] h_{k+1} + Gam[k] [r_k; r_{k+1}]``, ``h_N = terminal r_N``.
-
-    Attributes:
-        Phi: ``(N, n, n)``.
-        Gam: ``(N, n, 2p)``.
-        terminal: ``(n, p)``: ``-D' S`` for a finite horizon, zero for an infinite one.
-    """
-
-    Phi: Array
-    Gam: Array
-    terminal: Array
+def terminal_adjoint(scheme, model, X: Array, r_final: Array, horizon: str) -> Array:
+    """``h_N``, ``(n, B)``, for ``r_final (p, B)``; ``X`` the ARE solution (infinite horizons)."""
+    D, S = model.system.D, model.weights.S
+    if horizon == "finite":
+        return -mv(D.T @ S, r_final)  # (18)
+    if horizon == "infinite":
+        return scheme.steady_adjoint(model, X, r_final)
+    return jnp.zeros((D.shape[1], r_final.shape[-1]), r_final.dtype)  # (43)
 
 
-def _continuous_step(problem, DQ):
-    A, B, _ = problem.system
-    p = DQ.shape[1]
-
-    def rhs(G, r):  # dh/dtau = -dh/dt of (17), tau = t_f - t
-        return lambda h: (A + B @ G).T @ h - DQ @ r
-
-    def step(gains, h_next, rr):
-        G0, Gm, G1 = gains
-        r0, r1 = rr[:p], rr[p:]
-        return rk4(rhs(G1, r1), rhs(Gm, 0.5 * (r0 + r1)), rhs(G0, r0), h_next, problem.dt)
-
-    return step
-
-
-def _discrete_step(problem, DQ):
-    Ad, Bd = problem.discrete
-    p = DQ.shape[1]
-
-    def step(gains, h_next, rr):
-        G0 = gains[0]
-        return (Ad + Bd @ G0).T @ h_next - problem.dt * DQ @ rr[:p]
-
-    return step
-
-
-def adjoint_maps(problem, ric: RiccatiSolution) -> AdjointMaps:
-    """Build the ``AdjointMaps`` of one Riccati pass (shared by every reference)."""
-    D, W = problem.system.D, problem.weights
-    DQ = D.T @ W.Q  # (n, p)
-    n, p = DQ.shape
-    make = _continuous_step if problem.method == "continuous" else _discrete_step
-    gains = (ric.G[:-1], ric.G_mid, ric.G[1:])
-    Phi, Gam = linear_maps(make(problem, DQ), gains, (n, 2 * p), DQ.dtype)
-    terminal = -D.T @ W.S if problem.horizon == "finite" else jnp.zeros_like(DQ)  # (18)
-    return AdjointMaps(Phi, Gam, terminal)
-
-
-def adjoint_pass(maps: AdjointMaps, reference: Array) -> Array:
-    """Run the adjoint backward for a batch of references (batch-last layout).
+def adjoint_pass(strategy, maps, reference: Array, h_final: Array) -> Array:
+    """Run (17) backward for a batch of references (batch-last layout).
 
     Args:
-        maps: ``AdjointMaps`` of the problem.
+        strategy: a strategy of :mod:`lqtjax.strategies`.
+        maps: ``StepMaps`` with ``K = N``.
         reference: ``(N+1, p, B)`` samples r_k.
+        h_final: ``(n, B)``.
 
     Returns:
         ``(N+1, n, B)`` adjoint h_k.
     """
     rr = jnp.concatenate([reference[:-1], reference[1:]], axis=1)  # (N, 2p, B)
-    c = bmv(maps.Gam, rr)
-    h_final = maps.terminal @ reference[-1]
-
-    def step(h_next, xs):
-        Phi, c_k = xs
-        h = mm(Phi, h_next) + c_k
-        return h, h
-
-    _, h_head = jax.lax.scan(step, h_final, (maps.Phi, c), reverse=True)
-    return jnp.concatenate([h_head, h_final[None]], axis=0)
+    c = bmv(maps.adj_r, rr)
+    return strategy.backward(jnp.swapaxes(maps.Phi, -1, -2), c, h_final)

@@ -35,10 +35,8 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from lqtjax.adjoint import adjoint_maps, adjoint_pass
 from lqtjax.discretize import zoh
-from lqtjax.problem import make_problem
-from lqtjax.riccati import RiccatiSolution, rk4
+from lqtjax.numerics import ramp_step, rk4
 from lqtjax.solve import Solution, feedforward, solve
 from lqtjax.systems import (
     LinearSystem,
@@ -395,7 +393,7 @@ def simplified_adjoint(reference: ArrayLike, dt: float, kp: float, K: float) -> 
     """
     r = _check_reference(reference)
     return solve(single_integrator(K, r.dtype), Weights(Q=kp**2, P=1.0), r, dt,
-                 horizon="infinite")
+                 horizon="infinite_paper")
 
 
 def lqt_simplified_law(reference: ArrayLike, dt: float, kp: float, K: float, *,
@@ -419,8 +417,8 @@ def closed_loop_adjoint(system: LinearSystem, gain: ArrayLike, weights: Weights,
     Linear quadratic tracking needs ``A + B G`` in (17) with the optimal G; for a feedback that
     was not designed by (15) (the P controller (47)) the same backward pass with ``A + B gain``
     gives the sub-optimal ``h`` of §6: ``h' = -(A + B gain)' h + D' Q r``,
-    ``h(t_f) = -D' S r(t_f)`` (zero for ``S = None``, (43)). It is the adjoint pass of
-    ``lqt.solve`` (RK4, r linear between samples) with the Riccati gains replaced by ``gain``.
+    ``h(t_f) = -D' S r(t_f)`` (zero for ``S = None``, (43)), solved exactly for r linear
+    between samples (one matrix exponential per problem, as ``lqt.solve`` does).
     The feedforward is then ``-P^-1 B' h``, and, the loop being linear and time invariant, the
     output from it is ``Q T(s) T(-s)`` applied to r (T from the feedforward to y): a zero-phase
     filter of the reference.
@@ -434,14 +432,21 @@ def closed_loop_adjoint(system: LinearSystem, gain: ArrayLike, weights: Weights,
     """
     r = _check_reference(reference)
     sys_ = LinearSystem(*(jnp.asarray(a, r.dtype) for a in system))
-    n, m = sys_.n_states, sys_.n_inputs
-    W = as_matrices(weights, sys_.n_outputs, m, r.dtype)
-    problem = make_problem(sys_, W, float(dt), "continuous",
-                           "infinite" if weights.S is None else "finite")
-    G = jnp.broadcast_to(jnp.asarray(gain, r.dtype), (r.shape[0], m, n))
-    F = jnp.broadcast_to(-jnp.linalg.solve(W.P, sys_.B.T), G.shape)
-    ric = RiccatiSolution(jnp.zeros((r.shape[0], n, n), r.dtype), G, G[:-1], F)
-    return adjoint_pass(adjoint_maps(problem, ric), r[..., None])[..., 0]  # (17)-(18)
+    W = as_matrices(weights, sys_.n_outputs, sys_.n_inputs, r.dtype)
+    Acl = sys_.A + sys_.B @ jnp.asarray(gain, r.dtype)
+    # exact backward step of h' = -Acl' h + D'Q r with r linear between samples
+    Phi, Gam = ramp_step(-Acl.T, sys_.D.T @ W.Q, -float(dt))
+    p = r.shape[1]
+    Gb = jnp.concatenate([Gam[:, p:], Gam[:, :p]], axis=1)  # on [r_k; r_{k+1}]
+    h_final = -sys_.D.T @ W.S @ r[-1]  # (18)
+
+    def step(h_next, rr):
+        h = Phi @ h_next + Gb @ rr
+        return h, h
+
+    rr = jnp.concatenate([r[:-1], r[1:]], axis=1)
+    _, h_head = jax.lax.scan(step, h_final, rr, reverse=True)
+    return jnp.concatenate([h_head, h_final[None]])  # (17)-(18)
 
 
 def lqt_full_model_law(reference: ArrayLike, dt: float, params: ServoParams, *,

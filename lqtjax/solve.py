@@ -3,30 +3,49 @@
 from __future__ import annotations
 
 import functools
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
 from lqtjax import _validation as V
 from lqtjax._affine import mv
-from lqtjax.adjoint import adjoint_maps, adjoint_pass
-from lqtjax.cost import cost_continuous, cost_discrete
-from lqtjax.problem import make_problem
+from lqtjax.adjoint import adjoint_pass, terminal_adjoint
+from lqtjax.maps import broadcast_maps, step_maps
 from lqtjax.riccati import riccati_pass
+from lqtjax.schemes import SCHEMES
+from lqtjax.strategies import STRATEGIES, choose
 from lqtjax.systems import LinearSystem
-from lqtjax.trajectory import control, forward_maps, forward_pass
+from lqtjax.trajectory import forward_pass
 from lqtjax.weights import Weights, as_matrices
+
+OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
+
+# Bits of ``Solution.status`` (0: every check passed).
+STATUS_INPUT_NONFINITE = 1  # the reference, x0, the plant or the weights hold NaN/inf
+STATUS_ARE_UNCERTIFIED = 2  # infinite horizon: the ARE solution does not stabilise the loop
+STATUS_RESULT_NONFINITE = 4  # the solve overflowed (too stiff for the dtype)
+STATUS_MESSAGES = {
+    STATUS_INPUT_NONFINITE: "an input (reference, x0, system or weights) contains NaN or inf",
+    STATUS_ARE_UNCERTIFIED: (
+        "horizon='infinite': the algebraic Riccati solution failed its certificate (the closed "
+        "loop is not stable): the plant is not stabilisable or an unstable mode is not observed "
+        "through Q, or the problem is too ill-conditioned for the dtype; use horizon='finite', "
+        "weight the unobserved output, or solve in float64"),
+    STATUS_RESULT_NONFINITE: (
+        "the solve produced non-finite values: the weights or the plant are too stiff for this "
+        "dt or overflow the dtype; reduce dt, rescale the problem or solve in float64"),
+}
 
 
 class Solution(NamedTuple):
     """The optimal tracking solution on the grid t_k = k dt, k = 0..N.
 
     ``...`` is the batch shape of the reference. R and G do not depend on the reference and
-    carry no batch axes.
+    carry no batch axes. A field not asked for in ``solve(..., outputs=...)`` is ``None``.
 
     Attributes:
         t: ``(N+1,)`` times [s].
@@ -38,16 +57,20 @@ class Solution(NamedTuple):
         G: ``(N+1, m, n)`` feedback gains (14). Discrete: ``G[N]`` repeats ``G[N-1]``.
         R: ``(N+1, n, n)`` Riccati solution (15)-(16).
         cost: ``(...)`` the index J of (12) (discrete: J_d), per reference.
+        status: ``(...)`` int32 per reference, 0 when every check passed, else an OR of the
+            ``STATUS_*`` bits of :mod:`lqtjax.solve` (:func:`check` explains them). Computed on
+            the device in the same compiled call, so it is there under ``jit`` too.
     """
 
     t: Array
-    x: Array
-    u: Array
-    y: Array
-    h: Array
-    G: Array
-    R: Array
-    cost: Array
+    x: Array | None
+    u: Array | None
+    y: Array | None
+    h: Array | None
+    G: Array | None
+    R: Array | None
+    cost: Array | None
+    status: Array | None = None
 
 
 def feedforward(sol: Solution) -> Array:
@@ -59,42 +82,105 @@ def feedforward(sol: Solution) -> Array:
     return sol.u - jnp.einsum("kmn,...kn->...km", sol.G, sol.x)
 
 
-@functools.partial(jax.jit, static_argnames=("dt", "method", "horizon"))
-def _solve(system, W, reference, x0, *, dt, method, horizon):
+def status_messages(status) -> list[str]:
+    """The messages of the bits set in ``status`` (an int or an int array, OR-ed over it)."""
+    code = int(np.bitwise_or.reduce(np.asarray(status, np.int64).ravel(), initial=0))
+    return [msg for bit, msg in STATUS_MESSAGES.items() if code & bit]
+
+
+def check(sol: Solution) -> Solution:
+    """Raise ``ValueError`` if ``sol.status`` flags a failed check; return ``sol`` otherwise.
+
+    For use after a solve under the caller's ``jax.jit`` (where ``solve`` cannot raise)::
+
+        sol = lqt.check(jax.jit(my_fn)(...))
+
+    Raises:
+        ValueError: listing every failed check, and how many references are affected.
+    """
+    status = np.asarray(sol.status)
+    bad = int(np.count_nonzero(status))
+    if bad:
+        msgs = "; ".join(status_messages(status))
+        raise ValueError(f"lqtjax.solve: {bad} of {status.size} references failed: {msgs}")
+    return sol
+
+
+def _finite_rows(a: Array) -> Array:
+    """``(N+1, k, B) -> (B,)``: whether every entry of each reference is finite."""
+    return jnp.all(jnp.isfinite(a), axis=(0, 1))
+
+
+@functools.partial(jax.jit, static_argnames=("dt", "method", "horizon", "strategy", "outputs"))
+def _solve(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
+    with jax.default_matmul_precision("highest"):  # no TF32 on GPUs
+        return _solve_traced(system, W, reference, x0, dt=dt, method=method, horizon=horizon,
+                             strategy=strategy, outputs=outputs)
+
+
+def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
     batch_shape, n_steps = reference.shape[:-2], reference.shape[-2] - 1
     n = system.n_states
     # batch-last inside the passes: (N+1, p, B); see lqtjax._affine
     r = jnp.moveaxis(reference.reshape((-1, *reference.shape[-2:])), 0, -1)
     x0 = jnp.broadcast_to(x0, (*batch_shape, n)).reshape((-1, n)).T
-    problem = make_problem(system, W, dt, method, horizon)
-    ric = riccati_pass(problem, n_steps)  # once for the whole batch
-    h = adjoint_pass(adjoint_maps(problem, ric), r)
-    x = forward_pass(forward_maps(problem, ric), h, r, x0)
-    u = control(method, ric, x, h)
-    if method == "continuous":
-        J = cost_continuous(problem, ric, x, u, h, r)
+    scheme, strat = SCHEMES[method], choose(strategy)
+    model = scheme.prepare(system, W, dt)
+    ric = riccati_pass(scheme, model, strat, n_steps, horizon)  # once for the whole batch
+    if horizon == "finite":
+        maps = step_maps(model.element, ric.R[1:])
     else:
-        J = cost_discrete(problem, x, u, r)
+        maps = broadcast_maps(step_maps(model.element, ric.R[:1]), n_steps)
+    h = adjoint_pass(strat, maps, r, terminal_adjoint(scheme, model, ric.R[0], r[-1], horizon))
+    x = forward_pass(strat, maps, h, r, x0)
+    gains = scheme.gains(model, ric.R)
+    want = set(outputs)
+    u = scheme.control(gains, x, h) if want & {"u", "cost"} else None
+    J = scheme.cost(model, ric.R, x, u, h, r) if "cost" in want else None
 
     def public(a):  # (N+1, k, B) -> (..., N+1, k)
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
 
-    y = mv(system.D, x)
-    x, u, h, y = map(public, (x, u, h, y))
+    shared_in = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
+    in_ok = _finite_rows(r) & _finite_rows(x0[None]) & shared_in
+    out_ok = _finite_rows(x) & _finite_rows(h) & jnp.all(jnp.isfinite(ric.R))
+    if u is not None:
+        out_ok &= _finite_rows(u)
+    if J is not None:
+        out_ok &= jnp.isfinite(J)
+    status = (jnp.where(in_ok, 0, STATUS_INPUT_NONFINITE)
+              | jnp.where(ric.ok | ~in_ok, 0, STATUS_ARE_UNCERTIFIED)
+              | jnp.where(out_ok | ~in_ok, 0, STATUS_RESULT_NONFINITE)).astype(jnp.int32)
+    pick = {
+        "x": lambda: public(x), "u": lambda: public(u), "h": lambda: public(h),
+        "y": lambda: public(mv(system.D, x)), "G": lambda: gains.G, "R": lambda: ric.R,
+        "cost": lambda: J.reshape(batch_shape),
+    }
+    fields = {name: (pick[name]() if name in want else None) for name in OUTPUTS}
     t = dt * jnp.arange(n_steps + 1, dtype=x.dtype)
-    sol = Solution(t, x, u, y, h, ric.G, ric.R, J.reshape(batch_shape))
-    ok = jnp.all(jnp.isfinite(J)) & jnp.all(jnp.isfinite(ric.R[0]))
-    return sol, ok
+    return Solution(t=t, status=status.reshape(batch_shape), **fields)
+
+
+def _check_outputs(outputs) -> tuple[str, ...]:
+    if isinstance(outputs, str):
+        outputs = (outputs,)
+    outputs = tuple(outputs)
+    bad = [o for o in outputs if o not in OUTPUTS]
+    if bad or not outputs:
+        raise ValueError(f"outputs must be a non-empty tuple of names from {OUTPUTS}, got "
+                         f"{outputs!r}")
+    return tuple(o for o in OUTPUTS if o in outputs)  # canonical order: one compile per set
 
 
 def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
           x0: ArrayLike | None = None, *, method: str = "continuous",
-          horizon: str = "finite") -> Solution:
+          horizon: str = "finite", strategy: str = "auto",
+          outputs: tuple[str, ...] = OUTPUTS) -> Solution:
     """Linear quadratic optimal tracking of sampled references (paper §3, eqs. (10)-(19)).
 
     Minimises J = 1/2 e(t_f)' S e(t_f) + 1/2 int (e' Q e + u' P u) dt with e = r - D x for
     x' = A x + B u. The Riccati pass runs once and is shared by every reference of the batch; the
-    adjoint and forward passes run per reference (vmapped).
+    adjoint and forward passes run per reference (batched).
 
     Args:
         system: ``LinearSystem`` with ``A (n, n)``, ``B (n, m)``, ``D (p, n)``.
@@ -103,27 +189,42 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             ``method="continuous"``); any number of leading batch axes; N >= 1.
         dt: sample period [s], a Python float (static: a new dt compiles anew).
         x0: initial state, ``(n,)`` or broadcastable to ``(..., n)``; default zeros.
-        method: ``"continuous"`` (the paper: RK4 on (15)-(19), 4th order in dt) or
+        method: ``"continuous"`` (the paper's problem, solved exactly for r linear between the
+            samples: x, u, h, R, G exact at the samples and J exact, for any dt up to the
+            conditioning bound ``rho(H) dt <= schemes.CONTINUOUS_RHO_DT_MAX``) or
             ``"discrete"`` (exact zero-order-hold problem of a sampled controller, cost
             J_d = 1/2 e_N' S e_N + dt/2 sum_{k<N} (e_k' Q e_k + u_k' P u_k)).
-        horizon: ``"finite"`` or ``"infinite"`` (constant gain from the algebraic Riccati
-            equation, h(t_f) = 0; S does not enter the design but still enters ``cost``).
+        horizon: ``"finite"``; ``"infinite"``: the constant gain of the algebraic Riccati
+            equation, with the reference continuing past t_f as held at ``r_N`` (the adjoint
+            ends at its steady state, so a held reference is tracked to the end); or
+            ``"infinite_paper"``: the same gain with the paper's ``h(t_f) = 0`` (43), which
+            releases the reference near the end. S does not enter an infinite-horizon design but
+            still enters ``cost``.
+        strategy: ``"sequential"`` (``lax.scan``), ``"parallel"`` (``lax.associative_scan``,
+            O(log N) depth) or ``"auto"`` (parallel on GPU/TPU, sequential on CPU). Both give
+            the same solution to rounding.
+        outputs: the fields to compute, from ``("x", "u", "y", "h", "G", "R", "cost")``;
+            the others are ``None`` (the cost and u cost extra work; ask only for what you use).
 
     Returns:
         ``Solution`` (shapes in its docstring), in the promoted dtype of the inputs.
 
     Raises:
-        ValueError / TypeError: on bad shapes (also at trace time under ``jit``) and, for
-            concrete inputs, on bad values: NaN/inf, P not symmetric positive definite, Q or S
-            not symmetric positive semidefinite, (A, B) not stabilisable for
-            ``horizon="infinite"``, dt too large for RK4, and non-finite results. Under a
-            user's ``jit``/``vmap``/``grad`` the value checks on traced arrays are skipped;
-            check ``jnp.isfinite(sol.cost)`` there.
+        ValueError / TypeError: on bad shapes and dtypes (also at trace time under ``jit``),
+            and, for concrete inputs, on bad values: P not symmetric positive definite, Q or S
+            not symmetric positive semidefinite, (A, B) not stabilisable for an infinite
+            horizon, dt beyond the continuous scheme's conditioning bound, and any failed
+            device-side check of ``Solution.status`` (non-finite input or result, uncertified
+            ARE solution). Under a user's ``jit``/``vmap``/``grad`` the value checks on traced
+            arrays cannot raise: read ``sol.status`` or call :func:`check` on the result.
 
     ``solve`` is jit-compiled at its entry and works under ``jax.jit``, ``jax.vmap`` (over
     weights, systems or references) and ``jax.grad``/``jax.jvp``.
     """
     dt = V.check_options(method, horizon, dt)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    outputs = _check_outputs(outputs)
     V.check_system(system)
     reference = jnp.asarray(reference)
     w_arrays = tuple(weights) if isinstance(weights, Weights) else ()
@@ -133,14 +234,11 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     batch_shape, _ = V.check_reference(reference.shape, system.n_outputs, system.D.shape)
     x0 = jnp.zeros((system.n_states,), dtype) if x0 is None else jnp.asarray(x0, dtype)
     V.check_x0(x0.shape, batch_shape, system.n_states)
-    V.check_values(system, W, reference, x0, dt, method, horizon)
-    sol, ok = _solve(system, W, reference.astype(dtype), x0, dt=dt, method=method,
-                     horizon=horizon)
-    ok = V.concrete(ok)
-    if ok is not None and not bool(ok) and math.prod(batch_shape) > 0:
-        raise ValueError(
-            f"lqtjax.solve produced non-finite values (method={method!r}, dt={dt}): the weights "
-            "or the plant are too stiff for this dt (or overflow the dtype); reduce dt, use "
-            "method='discrete', or rescale the problem"
-        )
+    V.check_values(system, W, None, None, dt, method, horizon)  # small matrices only
+    sol = _solve(system, W, reference.astype(dtype), x0, dt=dt, method=method,
+                 horizon=horizon, strategy=strategy, outputs=outputs)
+    status = V.concrete(sol.status)
+    if status is not None and status.size and np.any(status):
+        raise ValueError(f"lqtjax.solve (method={method!r}, horizon={horizon!r}, dt={dt}): "
+                         + "; ".join(status_messages(status)))
     return sol

@@ -43,12 +43,12 @@ def test_single_integrator_adjoint_42_43():
     t = dt * np.arange(round(t_f / dt) + 1)
     r = ref_at(t)[:, None]
     sol = lqt.solve(lqt.systems.single_integrator(K), lqt.Weights(Kp**2, 1.0), r, dt,
-                    np.array([0.1]), horizon="infinite")
+                    np.array([0.1]), horizon="infinite_paper")
     np.testing.assert_allclose(sol.G[:, 0, 0], -Kp, rtol=1e-12)  # (41): v = -Kp z1 - K h1
     a = K * Kp
     h_exact = -Kp**2 * exp_linear_integral(t, a, t_f)  # (42)-(43)
     err = np.abs(np.asarray(sol.h[:, 0]) - h_exact).max() / np.abs(h_exact).max()
-    assert err < 1e-8, err  # RK4, (a dt)^4 with a = K Kp = 40 /s
+    assert err < 1e-10, err  # the exact continuous scheme
     np.testing.assert_allclose(sol.u[:, 0], -Kp * sol.x[:, 0] - K * sol.h[:, 0], rtol=1e-12,
                                atol=1e-12)
     # the steady-state error on the ramp is removed (§6; proportional feedback alone leaves
@@ -65,7 +65,7 @@ def test_double_integrator_adjoint_35_38():
     r = ref_at(t)
     x0 = np.array([0.0, 0.5])
     sol = lqt.solve(lqt.systems.double_integrator(1), lqt.Weights(q, p), r[:, None], dt, x0,
-                    horizon="infinite")
+                    horizon="infinite_paper")
     # (35)-(36): h' = M h + N r; backward in tau = t_f - t: dh/dtau = -M h - N r
     M = np.array([[0.0, -g1], [-1.0, -g2]])
     Nv = np.array([[q], [0.0]])

@@ -32,9 +32,9 @@ def pair(request):
 def test_output_dtype_is_float32(pair):
     _, sol32, sol64 = pair
     for name, a in sol32._asdict().items():
-        assert a.dtype == jnp.float32, name
+        assert a.dtype == (jnp.int32 if name == "status" else jnp.float32), name
     for name, a in sol64._asdict().items():
-        assert a.dtype == jnp.float64, name
+        assert a.dtype == (jnp.int32 if name == "status" else jnp.float64), name
     assert lqt.feedforward(sol32).dtype == jnp.float32
 
 

@@ -273,7 +273,7 @@ def hydraulic_problem(plant, *, period: float = 0.01, u_max: float = 1.0,
     def controller(params, r):
         rc = r[:, ::stride]
         sol = _solve_extended(system, params, rc, per, rc[:, 0], extend, method=method,
-                              horizon="infinite")  # (39)-(43)
+                              horizon="infinite_paper")  # (39)-(43)
         gains = jnp.broadcast_to(-jnp.diag(to_kp(params)), (rc.shape[1], nv, nv))  # (47)
         return sol, mp.AffineController.from_trajectory(gains, sol.x, sol.u, per), r[:, 0]
 

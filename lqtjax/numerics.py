@@ -1,0 +1,115 @@
+"""Numerical building blocks shared by the passes and the laws: RK4, Hermite midpoints, exact steps.
+
+- :func:`rk4` and :func:`hermite_mid`: classical RK4 and its 4th-order midpoint interpolant (the
+  sampled-control simulations in :mod:`lqtjax.laws` use them).
+- :func:`ramp_step`: the exact step of a linear time-invariant ODE ``z' = M z + E r(t)`` driven
+  by a reference that is a straight line between two samples (the convention of ``lqt.solve``),
+  read off one matrix exponential (Van Loan's block trick).
+- :func:`gramian`: the exact integral of a quadratic form along such a step.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+from jax.scipy.linalg import expm
+
+
+def rk4(f0, fm, f1, y, h):
+    """One classical RK4 step of ``y' = f(t, y)`` given ``f`` at the start, middle and end."""
+    k1 = f0(y)
+    k2 = fm(y + 0.5 * h * k1)
+    k3 = fm(y + 0.5 * h * k2)
+    k4 = f1(y + h * k3)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def hermite_mid(y0, y1, dy0, dy1, h):
+    """Cubic Hermite interpolant at the midpoint of a step of length ``h`` (error O(h^4))."""
+    return 0.5 * (y0 + y1) + (h / 8.0) * (dy0 - dy1)
+
+
+def ramp_generator(M: Array, E: Array, dt: float) -> Array:
+    """``dt`` times the generator of ``w = [z; r(t); Δr]`` for ``z' = M z + E r(t)``.
+
+    ``r(t) = r_k + (t - t_k)/dt Δr`` on ``[t_k, t_k + dt]`` with ``Δr = r_{k+1} - r_k``, so
+    ``r' = Δr / dt`` and ``Δr' = 0``. Carrying ``Δr`` rather than the slope keeps every block of
+    the exponential of the same order in ``dt`` (no division by ``dt`` afterwards).
+
+    Args:
+        M: ``(d, d)``. E: ``(d, p)``. dt: step [s].
+
+    Returns:
+        ``(d + 2p, d + 2p)``.
+    """
+    d, p = E.shape
+    F = jnp.zeros((d + 2 * p, d + 2 * p), M.dtype)
+    F = F.at[:d, :d].set(M * dt).at[:d, d:d + p].set(E * dt)
+    return F.at[d:d + p, d + p:].set(jnp.eye(p, dtype=M.dtype))
+
+
+def ramp_step(M: Array, E: Array, dt: float) -> tuple[Array, Array]:
+    """Exact step of ``z' = M z + E r(t)`` over ``dt`` with ``r`` a straight line.
+
+    ``z_{k+1} = Phi z_k + Gam [r_k; r_{k+1}]`` (a negative ``dt`` steps backward).
+
+    Args:
+        M: ``(d, d)``. E: ``(d, p)``. dt: step [s].
+
+    Returns:
+        ``(Phi (d, d), Gam (d, 2p))``.
+    """
+    d, p = E.shape
+    X = expm(ramp_generator(M, E, dt))
+    Phi, Xr, Xd = X[:d, :d], X[:d, d:d + p], X[:d, d + p:]
+    return Phi, jnp.concatenate([Xr - Xd, Xd], axis=1)  # r_k Xr + (r_{k+1} - r_k) Xd
+
+
+def gramian(F: Array, M: Array) -> Array:
+    """``int_0^1 exp(F s)' M exp(F s) ds`` (Van Loan), for a generator already scaled by dt.
+
+    Args:
+        F: ``(d, d)`` ``dt`` times the generator. M: ``(d, d)`` symmetric.
+
+    Returns:
+        ``(d, d)`` symmetric; multiply by ``dt`` for the integral over ``[0, dt]``.
+    """
+    d = F.shape[0]
+    scale = jnp.max(jnp.abs(M))  # linear in M: keep the block's norm that of F
+    scale = jnp.where(scale > 0, scale, 1.0)
+    block = jnp.zeros((2 * d, 2 * d), F.dtype)
+    block = block.at[:d, :d].set(-F.T).at[:d, d:].set(M / scale).at[d:, d:].set(F)
+    X = expm(block)
+    W = X[d:, d:].T @ X[:d, d:]
+    return (0.5 * scale) * (W + W.T)
+
+
+def psd_factor(W: Array) -> Array:
+    """A lower-triangular ``L`` with ``L L' = W`` for a symmetric PSD ``W (d, d)``.
+
+    Cholesky without pivoting that tolerates semidefinite ``W``: a pivot that rounding leaves
+    at or below ``d eps max(diag W)`` gives a zero column (the direction carries no weight).
+    Unlike an eigendecomposition it has finite derivatives at repeated eigenvalues, so
+    ``jax.grad`` through a solve stays finite. Derivatives at a zeroed pivot are zero.
+
+    Returns:
+        ``(d, d)``.
+    """
+    d = W.shape[0]
+    W = jnp.asarray(W)
+    W = 0.5 * (W + W.T)
+    floor = d * jnp.finfo(W.dtype).eps * jnp.max(jnp.abs(jnp.diagonal(W)))
+    idx = jnp.arange(d)
+
+    def column(j, L):
+        row = L[j]  # (d,) entries of row j in columns < j (zeros beyond)
+        piv = W[j, j] - jnp.sum(row * row)
+        good = piv > floor
+        ljj = jnp.sqrt(jnp.where(good, piv, 1.0))
+        col = (W[:, j] - L @ row) / ljj
+        col = jnp.where(good & (idx > j), col, 0.0)
+        col = col.at[j].set(jnp.where(good, ljj, 0.0))
+        return L.at[:, j].set(col)
+
+    return jax.lax.fori_loop(0, d, column, jnp.zeros_like(W))
