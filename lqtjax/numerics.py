@@ -89,7 +89,8 @@ def psd_factor(W: Array) -> Array:
     """A lower-triangular ``L`` with ``L L' = W`` for a symmetric PSD ``W (d, d)``.
 
     Cholesky without pivoting that tolerates semidefinite ``W``: a pivot that rounding leaves
-    at or below ``d eps max(diag W)`` gives a zero column (the direction carries no weight).
+    at or below ``d eps W_jj`` (its own diagonal's rounding level) gives a zero column (the
+    direction carries no weight beyond rounding).
     Unlike an eigendecomposition it has finite derivatives at repeated eigenvalues, so
     ``jax.grad`` through a solve stays finite. Derivatives at a zeroed pivot are zero.
 
@@ -99,13 +100,13 @@ def psd_factor(W: Array) -> Array:
     d = W.shape[0]
     W = jnp.asarray(W)
     W = 0.5 * (W + W.T)
-    floor = d * jnp.finfo(W.dtype).eps * jnp.max(jnp.abs(jnp.diagonal(W)))
+    floor = d * jnp.finfo(W.dtype).eps * jnp.abs(jnp.diagonal(W))  # rounding of each pivot
     idx = jnp.arange(d)
 
     def column(j, L):
         row = L[j]  # (d,) entries of row j in columns < j (zeros beyond)
         piv = W[j, j] - jnp.sum(row * row)
-        good = piv > floor
+        good = (piv > floor[j]) & (piv > jnp.finfo(W.dtype).tiny)
         ljj = jnp.sqrt(jnp.where(good, piv, 1.0))
         col = (W[:, j] - L @ row) / ljj
         col = jnp.where(good & (idx > j), col, 0.0)
