@@ -1,14 +1,28 @@
 """Input checks for :func:`lqtjax.solve`.
 
-Shape checks run at trace time (they also fire under a user's ``jit``). Value checks (finite,
-symmetric, definite, stabilisable, dt small enough for RK4) run only on concrete arrays: under a
-user's ``jit``/``vmap``/``grad`` the traced values are skipped, and a failing problem shows up as
-non-finite ``Solution.cost`` instead.
+Type, dtype and shape checks run at trace time (they also fire under a user's ``jit``: dtype and
+shape are static). Value checks (finite, symmetric, definite, stabilisable, dt small enough for
+RK4) run only on concrete arrays: under a user's ``jit``/``vmap``/``grad`` the traced values are
+skipped, and a failing problem shows up as non-finite ``Solution.cost`` instead.
+
+Dtypes: float32 and float64 arrays, integer arrays (promoted to the default float), Python
+numbers, lists and tuples are accepted. Bool, string, object and other non-numeric arrays are a
+``TypeError``, and so are half-precision floats (float16, bfloat16, float8): the Riccati equation
+needs float32 or float64, so they are rejected with the remedy ``.astype(np.float32)`` rather
+than upcast silently. Complex inputs are a ``TypeError`` too.
+
+Definiteness (:func:`weight_diagnostics`) is judged per entry, so that weights may be scaled
+freely and may span many orders of magnitude: a symmetric ``M`` is positive semidefinite when
+its diagonal is nonnegative and its diagonally scaled form ``C = D^-1/2 M D^-1/2``
+(``D = diag(M)``) has no eigenvalue below ``-tol``; positive definite when its diagonal is
+positive and ``C``'s smallest eigenvalue exceeds ``tol``; ``tol = WEIGHT_TOL * k * eps`` with
+``eps`` of the input's dtype and ``k`` the size of ``M``.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -23,6 +37,15 @@ HORIZONS = ("finite", "infinite")
 # RK4's stability interval on the negative real axis is about 2.785; the Riccati equation's
 # linearisation has eigenvalues l_i + l_j of the closed loop, i.e. up to twice the fastest mode.
 RK4_STABILITY = 2.785
+# Definiteness / symmetry tolerance in units of k * eps (k: matrix size, eps: the input dtype's).
+# Rounding in a Gram-type weight T' diag(q) T perturbs each entry of C = D^-1/2 M D^-1/2 by at
+# most ~k eps (Cauchy-Schwarz), and eigvalsh adds ~eps ||C|| <= k eps: 10 k eps leaves room for
+# both while a relative negative eigenvalue of 1e-3 (or 1e-5 in float32) is still caught.
+WEIGHT_TOL = 10.0
+# the arguments result_dtype receives from lqtjax.solve, by count (weights a Weights or not)
+_SOLVE_ARGS = {8: ("system.A", "system.B", "system.D", "weights.Q", "weights.P", "weights.S",
+                   "reference", "x0"),
+               5: ("system.A", "system.B", "system.D", "reference", "x0")}
 
 
 def concrete(x) -> np.ndarray | None:
@@ -55,8 +78,80 @@ def check_options(method, horizon, dt) -> float:
     return dt_f
 
 
-def result_dtype(*arrays):
-    """The floating dtype the solve runs in: the inputs' promoted dtype (default float if int)."""
+def _dtype_of(name: str, x):
+    """The dtype ``x`` will have as an array, without converting tracers or raising JAX errors."""
+    if hasattr(x, "dtype"):  # NumPy/JAX arrays and scalars, tracers, foreign array types
+        try:
+            return np.dtype(x.dtype)
+        except TypeError:
+            pass
+    try:
+        return np.asarray(x).dtype
+    except jax.errors.TracerArrayConversionError:  # a list holding tracers
+        return np.dtype(jnp.asarray(x).dtype)
+    except ValueError as e:  # ragged nested lists
+        raise ValueError(
+            f"{name} must be an array or a nested list of equal-length rows, got a ragged "
+            f"{type(x).__name__} ({str(e).split('. ')[-1].strip()})"
+        ) from None
+
+
+def check_dtype(name: str, x) -> None:
+    """Check that ``x`` is real numeric data usable by the solver; names ``name`` on failure.
+
+    Accepts float32/float64 and integer arrays, Python numbers, lists and tuples of numbers.
+    Runs on dtypes only, so it also fires at trace time.
+
+    Raises:
+        TypeError: bool, string, object or other non-numeric data; float16/bfloat16 (or smaller)
+            floats; complex data.
+    """
+    if x is None:
+        return
+    dtype = _dtype_of(name, x)
+    what = ("a tracer" if isinstance(x, jax.core.Tracer) else
+            "an array" if isinstance(x, np.ndarray | jax.Array) else f"a {type(x).__name__}")
+    if dtype == np.bool_:
+        raise TypeError(
+            f"{name} must hold real numbers, got {what} of dtype bool; convert it explicitly, "
+            "e.g. np.asarray(..., dtype=float), if the 0/1 values are meant"
+        )
+    if jnp.issubdtype(dtype, jnp.floating):
+        if dtype.itemsize < 4:
+            raise TypeError(
+                f"{name} has dtype {dtype}: lqtjax.solve needs float32 or float64 (half "
+                "precision is too coarse for the Riccati equation); convert it with "
+                ".astype(np.float32)"
+            )
+        return
+    if jnp.issubdtype(dtype, jnp.integer):
+        return
+    if jnp.issubdtype(dtype, jnp.complexfloating):
+        raise TypeError(
+            f"inputs must be real: {name} has dtype {dtype} (system, weights, reference, x0); "
+            "pass its real part (np.real) if the imaginary part is zero"
+        )
+    shown = repr(x) if len(repr(x)) <= 40 else repr(x)[:37] + "..."
+    remedy = ("convert it with float(...)" if isinstance(x, str | bytes) else
+              "convert it with np.asarray(..., dtype=float)")
+    raise TypeError(
+        f"{name} must be a real number or a numeric array (float32, float64 or integer), got "
+        f"{what} of dtype {dtype}: {shown}; {remedy}"
+    )
+
+
+def result_dtype(*arrays, names=None):
+    """The floating dtype the solve runs in: the inputs' promoted dtype (default float if int).
+
+    Each input is first checked with :func:`check_dtype`. ``names`` label the inputs in error
+    messages; by default they are inferred from ``lqtjax.solve``'s call
+    ``result_dtype(*system, *weights, reference, x0)`` (8 inputs, or 5 when ``weights`` is not a
+    ``Weights``).
+    """
+    if names is None:
+        names = _SOLVE_ARGS.get(len(arrays), tuple(f"input {i}" for i in range(len(arrays))))
+    for name, a in zip(names, arrays, strict=True):
+        check_dtype(name, a)
     # lists and Python numbers are weakly typed: they follow the arrays' dtype
     arrays = [a for a in arrays if a is not None and not isinstance(a, list | tuple)]
     dtype = jnp.result_type(*arrays)
@@ -67,18 +162,51 @@ def result_dtype(*arrays):
     return dtype
 
 
-def check_system(system) -> None:
-    """Shape checks of ``A (n, n)``, ``B (n, m)``, ``D (p, n)``."""
+def check_inputs(system, weights, reference, x0=None) -> None:
+    """Trace-time checks of the argument types and dtypes of :func:`lqtjax.solve`.
+
+    Meant to run first, before anything is converted with ``jnp.asarray`` (which would otherwise
+    fail inside JAX on a string or object ``reference``).
+
+    Raises:
+        TypeError: ``system`` not a ``LinearSystem``, ``weights`` not a ``Weights``, or any
+            array of a non-numeric, bool, complex or half-precision dtype.
+    """
     if not isinstance(system, LinearSystem):
         raise TypeError(f"system must be an lqtjax.LinearSystem, got {type(system).__name__}")
+    if not isinstance(weights, Weights):
+        raise TypeError(f"weights must be an lqtjax.Weights, got {type(weights).__name__}; "
+                        "build one with lqtjax.Weights(Q, P, S)")
+    for name, a in zip(("system.A", "system.B", "system.D"), system, strict=True):
+        check_dtype(name, a)
+    for name, a in zip(("weights.Q", "weights.P", "weights.S"), weights, strict=True):
+        check_dtype(name, a)
+    check_dtype("reference", reference)
+    check_dtype("x0", x0)
+
+
+def check_system(system) -> None:
+    """Type, dtype and shape checks of ``A (n, n)``, ``B (n, m)``, ``D (p, n)``; n, m, p >= 1."""
+    if not isinstance(system, LinearSystem):
+        raise TypeError(f"system must be an lqtjax.LinearSystem, got {type(system).__name__}")
+    for name, a in zip(("system.A", "system.B", "system.D"), system, strict=True):
+        check_dtype(name, a)
     A, B, D = (jnp.shape(a) for a in system)
     if len(A) != 2 or A[0] != A[1]:
         raise ValueError(f"system.A must be square (n, n), got shape {A}")
     n = A[0]
+    if n == 0:
+        raise ValueError("system.A is 0x0: the plant needs at least one state (n >= 1)")
     if len(B) != 2 or B[0] != n:
         raise ValueError(f"system.B must have shape ({n}, m) since A is {n}x{n}, got shape {B}")
+    if B[1] == 0:
+        raise ValueError(f"system.B has 0 columns (shape {B}): the plant needs at least one "
+                         "input (m >= 1) to be controlled")
     if len(D) != 2 or D[1] != n:
         raise ValueError(f"system.D must have shape (p, {n}) since A is {n}x{n}, got shape {D}")
+    if D[0] == 0:
+        raise ValueError(f"system.D has 0 rows (shape {D}): the plant needs at least one output "
+                         "(p >= 1) to track; to regulate the whole state use D = I")
 
 
 def check_reference(shape: tuple, n_outputs: int, D_shape: tuple) -> tuple[tuple, int]:
@@ -115,19 +243,129 @@ def _check_finite(name: str, value) -> None:
         raise ValueError(f"{name} contains NaN or inf")
 
 
-def _check_symmetric(name: str, M: np.ndarray, definite: bool) -> None:
-    """Symmetric and positive (semi)definite, with tolerances relative to the matrix's scale."""
-    scale = float(np.max(np.abs(M)))
-    tol = 1e3 * np.finfo(M.dtype).eps * scale  # purely relative: weights may be scaled freely
-    if np.max(np.abs(M - M.T)) > tol:
-        raise ValueError(f"weights.{name} must be symmetric, got asymmetry {np.abs(M - M.T).max()}")
-    lam = np.linalg.eigvalsh(M.astype(np.float64)).min()
-    if definite and (scale == 0.0 or lam <= tol):
-        raise ValueError(f"weights.{name} must be positive definite, got smallest eigenvalue {lam}")
-    if not definite and lam < -tol:
+class WeightDiagnostics(NamedTuple):
+    """What :func:`weight_diagnostics` finds; scalars (or ``batch`` arrays) of the ``xp`` used.
+
+    Attributes:
+        ok: bool, the matrix passes (``margin > 0`` if definite, ``margin >= 0`` if not).
+        margin: float, ``lam - tol`` (definite) or ``lam + tol`` (semidefinite); ``-inf`` when a
+            structural condition fails (non-finite, asymmetric, bad diagonal).
+        min_eigenvalue: ``lam``, the smallest eigenvalue of ``C = D^-1/2 sym(M) D^-1/2``.
+        min_diagonal: the smallest diagonal entry of ``M``.
+        asymmetry: ``max |M_ij - M_ji| / sqrt(d_i d_j)`` (``d_i = max(|M_ii|, tiny)``).
+        tolerance: ``tol = WEIGHT_TOL * k * eps`` (a Python float).
+        finite: bool, every entry of ``M`` is finite.
+    """
+
+    ok: Any
+    margin: Any
+    min_eigenvalue: Any
+    min_diagonal: Any
+    asymmetry: Any
+    tolerance: float
+    finite: Any
+
+
+def _scaled(X, sinv):
+    return X * sinv[..., :, None] * sinv[..., None, :]
+
+
+def weight_diagnostics(M, *, definite: bool, xp=np, eps: float | None = None) -> WeightDiagnostics:
+    """Scale-invariant symmetry and (semi)definiteness test of a weight ``M (..., k, k)``, k >= 1.
+
+    Per entry, so that any positive rescaling of ``M`` and any diagonal spread of magnitudes gives
+    the same verdict: with ``d_i = max(|M_ii|, tiny)`` (``tiny``: the dtype's smallest normal) and
+    ``C = sym(M)_ij / sqrt(d_i d_j)``,
+
+    * symmetric: ``|M_ij - M_ji| <= tol sqrt(d_i d_j)``;
+    * semidefinite: ``M_ii >= 0`` and ``eigvalsh(C).min() >= -tol`` (a row whose diagonal is 0
+      must then be zero, up to ``sqrt(tol tiny M_jj)``);
+    * definite: ``M_ii > 0`` and ``eigvalsh(C).min() > tol``;
+
+    with ``tol = WEIGHT_TOL * k * eps``, ``eps`` that of ``M``'s dtype unless given.
+
+    Args:
+        M: ``(..., k, k)`` NumPy or JAX array (non-finite entries give ``ok = False``).
+        definite: test positive definite (P) instead of semidefinite (Q, S).
+        xp: ``numpy`` (eager, host; computed in float64 but judged with ``M``'s eps) or
+            ``jax.numpy`` (traceable under ``jit``/``vmap``; computed in ``M``'s dtype).
+        eps: override the dtype's machine epsilon.
+
+    Returns:
+        :class:`WeightDiagnostics`; ``.ok`` is the verdict.
+    """
+    M = xp.asarray(M)
+    dtype = M.dtype if jnp.issubdtype(M.dtype, jnp.floating) else jnp.result_type(float)
+    info = jnp.finfo(dtype)
+    eps = float(info.eps) if eps is None else float(eps)
+    tiny = float(info.tiny)
+    if xp is np:
+        M = M.astype(np.float64)
+    else:
+        M = M.astype(dtype)
+    k = M.shape[-1]
+    tol = WEIGHT_TOL * k * eps
+    finite = xp.all(xp.isfinite(M), axis=(-2, -1))
+    M = xp.where(xp.isfinite(M), M, 0.0)
+    d = xp.diagonal(M, axis1=-2, axis2=-1)
+    sinv = 1.0 / xp.sqrt(xp.maximum(xp.abs(d), tiny))
+    MT = xp.swapaxes(M, -1, -2)
+    asymmetry = xp.max(xp.abs(_scaled(M - MT, sinv)), axis=(-2, -1))
+    # |C_ij| > 1 already makes a 2x2 minor indefinite: clipping at 2 keeps every verdict and
+    # keeps overflowed entries out of eigvalsh
+    C = xp.clip(_scaled(0.5 * (M + MT), sinv), -2.0, 2.0)
+    lam = xp.min(xp.linalg.eigvalsh(C), axis=-1)
+    min_diag = xp.min(d, axis=-1)
+    structural = finite & (asymmetry <= tol) & ((min_diag > 0) if definite else (min_diag >= 0))
+    margin = xp.where(structural, lam - tol if definite else lam + tol, -xp.inf)
+    ok = (margin > 0) if definite else (margin >= 0)
+    return WeightDiagnostics(ok, margin, lam, min_diag, asymmetry, tol, finite)
+
+
+def check_weight(name: str, M, *, definite: bool) -> None:
+    """Eager wrapper of :func:`weight_diagnostics` on a concrete ``(k, k)`` matrix.
+
+    Raises:
+        ValueError: naming ``name`` (e.g. ``"weights.P"``), what failed and a remedy.
+    """
+    M = np.asarray(M)
+    r = weight_diagnostics(M, definite=definite, xp=np)
+    if bool(r.ok):
+        return
+    short = name.rsplit(".", 1)[-1]
+    what = "positive definite" if definite else "positive semidefinite"
+    kind = f"{M.dtype} tolerance {WEIGHT_TOL:g}*k*eps = {r.tolerance:.3g}"
+    if not bool(r.finite):
+        raise ValueError(f"{name} contains NaN or inf")
+    if float(r.asymmetry) > r.tolerance:
+        d = np.maximum(np.abs(np.diag(M).astype(np.float64)), np.finfo(M.dtype).tiny)
+        rel = np.abs(M - M.T) / np.sqrt(np.outer(d, d))
+        i, j = np.unravel_index(np.argmax(rel), rel.shape)
         raise ValueError(
-            f"weights.{name} must be positive semidefinite, got smallest eigenvalue {lam}"
+            f"{name} must be symmetric, got {short}[{i},{j}] = {M[i, j]:.6g} but {short}[{j},{i}]"
+            f" = {M[j, i]:.6g} (asymmetry {float(r.asymmetry):.3g} relative to "
+            f"sqrt({short}[{i},{i}] {short}[{j},{j}]), {kind}); pass ({short} + {short}.T) / 2"
         )
+    d = np.diag(M)
+    i = int(np.argmin(d))
+    if d[i] < 0 or (definite and d[i] == 0):
+        sign = "negative" if d[i] < 0 else "zero"
+        why = ("every control input needs a positive weight" if definite else
+               "a weight on the error cannot be negative; check the sign (clip rounding-level "
+               "negative entries to 0)")
+        raise ValueError(f"{name} must be {what}, but its diagonal entry {short}[{i},{i}] = "
+                         f"{d[i]:.6g} is {sign}: {why}")
+    lam = float(r.min_eigenvalue)
+    bound = f"<= {r.tolerance:.3g}" if definite else f"< -{r.tolerance:.3g}"
+    why = ("it is singular or indefinite to working precision; weaken the off-diagonal "
+           "couplings (or use float64)" if definite else
+           "it has a negative direction: an off-diagonal entry is too large "
+           f"(|{short}_ij| <= sqrt({short}_ii {short}_jj) is necessary), or a row whose "
+           "diagonal is 0 is not all zero")
+    raise ValueError(
+        f"{name} must be {what}: scaled by its diagonal, diag({short})^-1/2 {short} "
+        f"diag({short})^-1/2 has smallest eigenvalue {lam:.3g} {bound} ({kind}); {why}"
+    )
 
 
 def check_values(system, W: Weights, reference, x0, dt: float, method: str, horizon: str):
@@ -141,9 +379,9 @@ def check_values(system, W: Weights, reference, x0, dt: float, method: str, hori
     if any(m is None for m in mats[3:]):
         return
     A, B, D, Q, P, S = mats
-    _check_symmetric("P", P, definite=True)
-    _check_symmetric("Q", Q, definite=False)
-    _check_symmetric("S", S, definite=False)
+    check_weight("weights.P", P, definite=True)
+    check_weight("weights.Q", Q, definite=False)
+    check_weight("weights.S", S, definite=False)
     if A is None or B is None or D is None:
         return
     Qx = D.T @ Q @ D

@@ -31,9 +31,14 @@ def weight_matrix(w: ArrayLike | None, size: int, name: str, dtype) -> Array:
 
     Raises:
         ValueError: if ``w`` has any other shape; the message names ``name``.
+        TypeError: if ``w`` is not real numeric data (bool, string, object, complex,
+            float16/bfloat16), see :func:`lqtjax._validation.check_dtype`.
     """
     if w is None:
         return jnp.zeros((size, size), dtype)
+    from lqtjax._validation import check_dtype  # _validation imports this module
+
+    check_dtype(f"weights.{name}", w)
     w = jnp.asarray(w, dtype)
     if w.ndim == 0:
         return w * jnp.eye(size, dtype=dtype)
@@ -50,7 +55,9 @@ def weight_matrix(w: ArrayLike | None, size: int, name: str, dtype) -> Array:
 def as_matrices(weights: Weights, n_outputs: int, n_inputs: int, dtype) -> Weights:
     """Return ``Weights`` whose fields are full matrices: Q, S ``(p, p)`` and P ``(m, m)``."""
     if not isinstance(weights, Weights):
-        raise TypeError(f"weights must be an lqtjax.Weights, got {type(weights).__name__}")
+        hint = (" (a tuple: use lqtjax.Weights(*weights))" if isinstance(weights, tuple) else
+                "; build one with lqtjax.Weights(Q, P, S)")
+        raise TypeError(f"weights must be an lqtjax.Weights, got {type(weights).__name__}{hint}")
     return Weights(
         Q=weight_matrix(weights.Q, n_outputs, "Q", dtype),
         P=weight_matrix(weights.P, n_inputs, "P", dtype),
