@@ -14,9 +14,9 @@ than upcast silently. Complex inputs are a ``TypeError`` too.
 Definiteness (:func:`weight_diagnostics`) is judged per entry, so that weights may be scaled
 freely and may span many orders of magnitude: a symmetric ``M`` is positive semidefinite when
 its diagonal is nonnegative and its diagonally scaled form ``C = D^-1/2 M D^-1/2``
-(``D = diag(M)``) has no eigenvalue below ``-tol``; positive definite when its diagonal is
-positive and ``C``'s smallest eigenvalue exceeds ``tol``; ``tol = WEIGHT_TOL * k * eps`` with
-``eps`` of the input's dtype and ``k`` the size of ``M``.
+(``D = diag(M)``) has no eigenvalue below ``-PSD_TOL k eps``; positive definite when its
+diagonal is positive and ``C``'s smallest eigenvalue exceeds ``PD_TOL k eps``; ``eps`` is that of
+the input's dtype and ``k`` the size of ``M``.
 """
 
 from __future__ import annotations
@@ -37,11 +37,16 @@ HORIZONS = ("finite", "infinite")
 # RK4's stability interval on the negative real axis is about 2.785; the Riccati equation's
 # linearisation has eigenvalues l_i + l_j of the closed loop, i.e. up to twice the fastest mode.
 RK4_STABILITY = 2.785
-# Definiteness / symmetry tolerance in units of k * eps (k: matrix size, eps: the input dtype's).
+# Tolerances of weight_diagnostics, in units of k * eps (k: matrix size, eps: the input dtype's).
 # Rounding in a Gram-type weight T' diag(q) T perturbs each entry of C = D^-1/2 M D^-1/2 by at
-# most ~k eps (Cauchy-Schwarz), and eigvalsh adds ~eps ||C|| <= k eps: 10 k eps leaves room for
-# both while a relative negative eigenvalue of 1e-3 (or 1e-5 in float32) is still caught.
-WEIGHT_TOL = 10.0
+# most ~k eps (Cauchy-Schwarz) and eigvalsh adds ~eps ||C||; over random T, q spanning 1e12 and
+# scales 1e-12..1e12 the worst seen was asymmetry 0.5 k eps and lambda_min(C) = -1.3 k eps for a
+# rank-deficient (PSD) M. Symmetric and PSD allow 8 k eps; PD needs lambda_min(C) > 2 k eps
+# (above the rounding level, so that the sign is certain, without rejecting float32 P of scaled
+# condition number up to ~1 / (2 k eps)). A relative negative eigenvalue of 1e-5 is caught in
+# float32, of ~1e-14 in float64.
+PSD_TOL = 8.0
+PD_TOL = 2.0
 # the arguments result_dtype receives from lqtjax.solve, by count (weights a Weights or not)
 _SOLVE_ARGS = {8: ("system.A", "system.B", "system.D", "weights.Q", "weights.P", "weights.S",
                    "reference", "x0"),
@@ -244,16 +249,17 @@ def _check_finite(name: str, value) -> None:
 
 
 class WeightDiagnostics(NamedTuple):
-    """What :func:`weight_diagnostics` finds; scalars (or ``batch`` arrays) of the ``xp`` used.
+    """What :func:`weight_diagnostics` finds; scalars (or batch arrays) of the ``xp`` used.
 
     Attributes:
-        ok: bool, the matrix passes (``margin > 0`` if definite, ``margin >= 0`` if not).
-        margin: float, ``lam - tol`` (definite) or ``lam + tol`` (semidefinite); ``-inf`` when a
-            structural condition fails (non-finite, asymmetric, bad diagonal).
+        ok: bool, the matrix passes; equivalently ``margin > 0`` (definite) or ``margin >= 0``.
+        margin: float, ``lam - tolerance`` (definite) or ``lam + tolerance`` (semidefinite);
+            ``-inf`` when a structural condition fails (non-finite, asymmetric, bad diagonal).
         min_eigenvalue: ``lam``, the smallest eigenvalue of ``C = D^-1/2 sym(M) D^-1/2``.
         min_diagonal: the smallest diagonal entry of ``M``.
         asymmetry: ``max |M_ij - M_ji| / sqrt(d_i d_j)`` (``d_i = max(|M_ii|, tiny)``).
-        tolerance: ``tol = WEIGHT_TOL * k * eps`` (a Python float).
+        tolerance: the eigenvalue tolerance, ``PD_TOL k eps`` or ``PSD_TOL k eps`` (a float).
+        sym_tolerance: the asymmetry tolerance, ``PSD_TOL k eps`` (a float).
         finite: bool, every entry of ``M`` is finite.
     """
 
@@ -263,6 +269,7 @@ class WeightDiagnostics(NamedTuple):
     min_diagonal: Any
     asymmetry: Any
     tolerance: float
+    sym_tolerance: float
     finite: Any
 
 
@@ -273,38 +280,36 @@ def _scaled(X, sinv):
 def weight_diagnostics(M, *, definite: bool, xp=np, eps: float | None = None) -> WeightDiagnostics:
     """Scale-invariant symmetry and (semi)definiteness test of a weight ``M (..., k, k)``, k >= 1.
 
-    Per entry, so that any positive rescaling of ``M`` and any diagonal spread of magnitudes gives
-    the same verdict: with ``d_i = max(|M_ii|, tiny)`` (``tiny``: the dtype's smallest normal) and
-    ``C = sym(M)_ij / sqrt(d_i d_j)``,
+    Per entry, so that any positive rescaling of ``M`` and any spread of magnitudes along its
+    diagonal give the same verdict. With ``d_i = max(|M_ii|, tiny)`` (``tiny``: the dtype's
+    smallest normal number) and ``C_ij = sym(M)_ij / sqrt(d_i d_j)``:
 
-    * symmetric: ``|M_ij - M_ji| <= tol sqrt(d_i d_j)``;
-    * semidefinite: ``M_ii >= 0`` and ``eigvalsh(C).min() >= -tol`` (a row whose diagonal is 0
-      must then be zero, up to ``sqrt(tol tiny M_jj)``);
-    * definite: ``M_ii > 0`` and ``eigvalsh(C).min() > tol``;
+    * symmetric: ``|M_ij - M_ji| <= PSD_TOL k eps sqrt(d_i d_j)``;
+    * semidefinite: ``M_ii >= 0`` and ``eigvalsh(C).min() >= -PSD_TOL k eps`` (so a row whose
+      diagonal is 0 must be zero, up to ``sqrt(PSD_TOL k eps tiny M_jj)``);
+    * definite: ``M_ii > 0`` and ``eigvalsh(C).min() > PD_TOL k eps``;
 
-    with ``tol = WEIGHT_TOL * k * eps``, ``eps`` that of ``M``'s dtype unless given.
+    ``eps`` is that of ``M``'s dtype unless given (pass the input's eps when ``M`` was upcast).
 
     Args:
-        M: ``(..., k, k)`` NumPy or JAX array (non-finite entries give ``ok = False``).
-        definite: test positive definite (P) instead of semidefinite (Q, S).
-        xp: ``numpy`` (eager, host; computed in float64 but judged with ``M``'s eps) or
-            ``jax.numpy`` (traceable under ``jit``/``vmap``; computed in ``M``'s dtype).
-        eps: override the dtype's machine epsilon.
+        M: ``(..., k, k)`` NumPy or JAX array; non-finite entries give ``ok = False``.
+        definite: test positive definite (P) instead of positive semidefinite (Q, S).
+        xp: ``numpy`` (eager, on host, computed in float64 but judged with ``M``'s eps) or
+            ``jax.numpy`` (traceable under ``jit``/``vmap``, computed in ``M``'s dtype).
+        eps: override the machine epsilon the verdict uses.
 
     Returns:
-        :class:`WeightDiagnostics`; ``.ok`` is the verdict.
+        :class:`WeightDiagnostics`; ``.ok`` is the verdict, ``.margin`` a continuous version.
     """
     M = xp.asarray(M)
     dtype = M.dtype if jnp.issubdtype(M.dtype, jnp.floating) else jnp.result_type(float)
     info = jnp.finfo(dtype)
     eps = float(info.eps) if eps is None else float(eps)
     tiny = float(info.tiny)
-    if xp is np:
-        M = M.astype(np.float64)
-    else:
-        M = M.astype(dtype)
+    M = M.astype(np.float64) if xp is np else M.astype(dtype)
     k = M.shape[-1]
-    tol = WEIGHT_TOL * k * eps
+    sym_tol = PSD_TOL * k * eps
+    tol = (PD_TOL if definite else PSD_TOL) * k * eps
     finite = xp.all(xp.isfinite(M), axis=(-2, -1))
     M = xp.where(xp.isfinite(M), M, 0.0)
     d = xp.diagonal(M, axis1=-2, axis2=-1)
@@ -316,10 +321,11 @@ def weight_diagnostics(M, *, definite: bool, xp=np, eps: float | None = None) ->
     C = xp.clip(_scaled(0.5 * (M + MT), sinv), -2.0, 2.0)
     lam = xp.min(xp.linalg.eigvalsh(C), axis=-1)
     min_diag = xp.min(d, axis=-1)
-    structural = finite & (asymmetry <= tol) & ((min_diag > 0) if definite else (min_diag >= 0))
+    structural = finite & (asymmetry <= sym_tol) & ((min_diag > 0) if definite else
+                                                    (min_diag >= 0))
     margin = xp.where(structural, lam - tol if definite else lam + tol, -xp.inf)
     ok = (margin > 0) if definite else (margin >= 0)
-    return WeightDiagnostics(ok, margin, lam, min_diag, asymmetry, tol, finite)
+    return WeightDiagnostics(ok, margin, lam, min_diag, asymmetry, tol, sym_tol, finite)
 
 
 def check_weight(name: str, M, *, definite: bool) -> None:
@@ -334,12 +340,12 @@ def check_weight(name: str, M, *, definite: bool) -> None:
         return
     short = name.rsplit(".", 1)[-1]
     what = "positive definite" if definite else "positive semidefinite"
-    kind = f"{M.dtype} tolerance {WEIGHT_TOL:g}*k*eps = {r.tolerance:.3g}"
     if not bool(r.finite):
         raise ValueError(f"{name} contains NaN or inf")
-    if float(r.asymmetry) > r.tolerance:
-        d = np.maximum(np.abs(np.diag(M).astype(np.float64)), np.finfo(M.dtype).tiny)
-        rel = np.abs(M - M.T) / np.sqrt(np.outer(d, d))
+    if float(r.asymmetry) > r.sym_tolerance:
+        kind = f"{M.dtype} tolerance {PSD_TOL:g}*k*eps = {r.sym_tolerance:.3g}"
+        s = np.sqrt(np.maximum(np.abs(np.diag(M).astype(np.float64)), np.finfo(M.dtype).tiny))
+        rel = np.abs(M.astype(np.float64) - M.T) / s[:, None] / s[None, :]
         i, j = np.unravel_index(np.argmax(rel), rel.shape)
         raise ValueError(
             f"{name} must be symmetric, got {short}[{i},{j}] = {M[i, j]:.6g} but {short}[{j},{i}]"
@@ -356,6 +362,7 @@ def check_weight(name: str, M, *, definite: bool) -> None:
         raise ValueError(f"{name} must be {what}, but its diagonal entry {short}[{i},{i}] = "
                          f"{d[i]:.6g} is {sign}: {why}")
     lam = float(r.min_eigenvalue)
+    kind = f"{M.dtype} tolerance {PD_TOL if definite else PSD_TOL:g}*k*eps = {r.tolerance:.3g}"
     bound = f"<= {r.tolerance:.3g}" if definite else f"< -{r.tolerance:.3g}"
     why = ("it is singular or indefinite to working precision; weaken the off-diagonal "
            "couplings (or use float64)" if definite else
