@@ -53,3 +53,28 @@ def test_scalar_vector_matrix_weights_agree(method):
     s_zero = lqt.solve(system, lqt.Weights(50.0, 2.0, 0.0), r, DT, method=method)
     np.testing.assert_allclose(s_none.u, s_zero.u, rtol=1e-14, atol=1e-14)
     np.testing.assert_allclose(s_none.cost, s_zero.cost, rtol=1e-14)
+
+
+@pytest.mark.parametrize(("bad", "match"), [
+    (np.ones(2, bool), r"weights\.Q must hold real numbers.*bool"),
+    ("1e4", r"weights\.Q must be a real number.*float\(\.\.\.\)"),
+    (np.array(["1", "2"]), r"weights\.Q must be a real number"),
+    (np.ones(2, np.float16), r"weights\.Q has dtype float16.*astype\(np\.float32\)"),
+    (jnp.ones(2, jnp.bfloat16), r"weights\.Q has dtype bfloat16"),
+    (np.ones(2, complex), r"weights\.Q has dtype complex"),
+])
+def test_weight_matrix_bad_dtype_names_field(bad, match):
+    with pytest.raises(TypeError, match=match):
+        weight_matrix(bad, 2, "Q", jnp.float64)
+
+
+@pytest.mark.parametrize("w", [2, [1, 2], np.array([1, 2], np.int32), np.float32(2.0), (1.0, 2.0)])
+def test_weight_matrix_integer_and_sequences_allowed(w):
+    M = weight_matrix(w, 2, "Q", jnp.float32)
+    assert M.dtype == jnp.float32 and M.shape == (2, 2)
+
+
+def test_tuple_weights_message_suggests_weights():
+    with pytest.raises(TypeError, match=r"weights must be an lqtjax\.Weights, got tuple.*"
+                                        r"lqtjax\.Weights\(\*weights\)"):
+        as_matrices((1.0, 1.0), 1, 1, jnp.float64)
