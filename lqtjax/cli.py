@@ -5,24 +5,38 @@
 ``lqtjax reproduce``  run the paper reproduction (``experiments/reproduce_paper.py``, on the
                       linear models) and its MJX counterpart (``experiments/mjx_paper.py``).
 
-Every output file is written atomically (temporary file in the same folder, then ``os.replace``),
-so an interrupted run never leaves a partly written file.
+``generate`` checks everything it can before it solves or writes anything (the input file, the
+shapes, ``--out``, an estimate of the memory the solve needs), and writes its outputs together
+through :class:`lqtjax.io.AtomicFiles`: an interrupted or failed run leaves the old files as they
+were and no temporaries. Exit codes: 0 success, 2 bad input or other error (a one-line message),
+130 interrupted (SIGINT), 143 terminated (SIGTERM).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
 import json
+import math
 import os
+import signal
 import sys
-import tempfile
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
+from lqtjax.io import AtomicFiles, save_json, save_npz  # noqa: F401  (save_*: used by experiments/)
+
 DEFAULT_DT = 1e-3
+MAX_AXES = 64  # more reference axes than this is almost surely a transposed array
+PREVIEW_REFERENCES = 4
+PREVIEW_AXES = 8
+GiB = 2**30
+EXIT_ERROR, EXIT_INTERRUPTED, EXIT_TERMINATED = 2, 130, 143
+OUTPUTS = ("trajectories.npz", "preview.png")
 
 
 def builtin_references(dt: float = DEFAULT_DT):
@@ -46,47 +60,257 @@ def builtin_references(dt: float = DEFAULT_DT):
                                                 corner_time=tc) for r, b, tc in variants])
 
 
-def load_references(path: Path):
-    """Read ``reference (..., N+1, p)`` (and optionally ``dt``, ``x0``) from an ``.npz`` file."""
+class Terminated(BaseException):
+    """Raised by the SIGTERM handler of :func:`main`.
+
+    A ``BaseException`` like ``KeyboardInterrupt``, so ``except Exception`` does not swallow it
+    and the clean-up of :class:`lqtjax.io.AtomicFiles` runs.
+    """
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _handler(signum, handler):
+    """Install a signal handler for the block (skipped off the main thread, where Python cannot)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signum, handler)
     try:
-        data = np.load(path)
-    except (OSError, ValueError) as err:
-        raise ValueError(f"--input {path}: cannot read it as an .npz file ({err})") from None
+        yield
+    finally:
+        signal.signal(signum, previous)
+
+
+# --- input -----------------------------------------------------------------------------------
+
+
+def _read_npz(path: Path) -> dict:
+    """The arrays of an ``.npz`` file, or a ``ValueError`` naming the file and the problem."""
+    where = f"--input {path}"
+    if not path.exists():
+        raise ValueError(f"{where}: no such file")
+    if not path.is_file():
+        raise ValueError(f"{where}: not a file")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except EOFError:
+        raise ValueError(f"{where}: the file is empty (expected an .npz from np.savez)") from None
+    except Exception as err:  # BadZipFile (truncated), ValueError (not NumPy data), OSError, ...
+        raise ValueError(f"{where}: cannot read it as an .npz file "
+                         f"({type(err).__name__}: {err})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise ValueError(f"{where}: holds a single array of shape {np.shape(data)} (an .npy file); "
+                         "expected an .npz: np.savez(FILE, reference=..., dt=...)")
+    try:
+        with data:
+            return {name: data[name] for name in data.files}
+    except Exception as err:  # a damaged member (CRC, zlib, truncated), pickled objects, ...
+        raise ValueError(f"{where}: cannot read its arrays ({type(err).__name__}: {err})") from None
+
+
+def _real(a: np.ndarray, what: str) -> np.ndarray:
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        raise ValueError(f"{what} must hold real numbers, got dtype {a.dtype}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} contains NaN or inf")
+    return a.astype(np.float64)
+
+
+def check_reference(ref, where: str) -> np.ndarray:
+    """Check ``reference (..., N+1, p)`` before anything is solved; return it as float64."""
+    ref = np.asarray(ref)
+    what = f"{where}: 'reference'"
+    if ref.ndim < 2:
+        hint = " (one axis: save reference[:, None])" if ref.ndim == 1 else ""
+        raise ValueError(f"{what} must have shape (..., N+1, p), got {ref.shape}{hint}")
+    samples, p = ref.shape[-2:]
+    if ref.size == 0:
+        raise ValueError(f"{what} is empty (shape {ref.shape}): it needs at least one reference "
+                         "of at least 2 samples of at least 1 axis")
+    if samples < 2:
+        raise ValueError(f"{what} needs at least 2 samples along its time axis (the second "
+                         f"last), got shape {ref.shape}")
+    if p > MAX_AXES or p > samples:
+        raise ValueError(
+            f"{what} of shape {ref.shape} reads as N+1 = {samples} samples of p = {p} axes "
+            f"(at most {MAX_AXES} axes, and no more axes than samples): is it transposed? The "
+            "time axis must be the second last: save reference.swapaxes(-1, -2)")
+    return _real(ref, what)
+
+
+def check_dt(dt, what: str) -> float:
+    """A positive finite sample period."""
+    a = np.asarray(dt)
+    real = np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
+    if a.ndim != 0 or not real:
+        raise ValueError(f"{what} must be one positive number, got {a.dtype} of shape {a.shape}")
+    value = float(a)
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{what} must be a positive finite number, got {value}")
+    return value
+
+
+def check_x0(x0, batch: tuple, n: int, where: str) -> np.ndarray:
+    """``x0`` of shape ``(n,)`` or broadcasting to ``batch + (n,)``."""
+    x0 = np.asarray(x0)
+    target = (*batch, n)
+    try:
+        ok = x0.shape[-1:] == (n,) and np.broadcast_shapes(x0.shape, target) == target
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{where}: 'x0' must have shape ({n},) or broadcast to {target} (the "
+                         f"batch of the reference + n = {n} states), got {x0.shape}")
+    return _real(x0, f"{where}: 'x0'")
+
+
+def load_references(path):
+    """Read and check ``reference (..., N+1, p)`` and the optional ``dt``, ``x0`` of an ``.npz``.
+
+    Returns:
+        ``(reference float64, dt or None, x0 or None)``; ``x0`` is checked against the double
+        integrator of ``p`` axes (``n = 2p`` states).
+
+    Raises:
+        ValueError: naming the file and what is wrong with it.
+    """
+    path = Path(path)
+    where = f"--input {path}"
+    data = _read_npz(path)
     if "reference" not in data:
-        raise ValueError(f"--input {path}: needs an array named 'reference' of shape "
-                         f"(..., N+1, p); found {sorted(data.files)}")
-    ref = data["reference"]
-    dt = float(data["dt"]) if "dt" in data else None
-    x0 = data["x0"] if "x0" in data else None
+        raise ValueError(f"{where}: needs an array named 'reference' of shape (..., N+1, p); "
+                         f"found {sorted(data)}")
+    ref = check_reference(data["reference"], where)
+    dt = check_dt(data["dt"], f"{where}: 'dt'") if "dt" in data else None
+    x0 = check_x0(data["x0"], ref.shape[:-2], 2 * ref.shape[-1], where) if "x0" in data else None
     return ref, dt, x0
 
 
-def _atomic_write(path: Path, write, mode: str = "wb") -> Path:
-    """Write ``path`` through ``write(file)`` into a temporary file, then rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+# --- resources -------------------------------------------------------------------------------
+
+
+def solve_memory_bytes(batch: int, samples: int, n: int, m: int, p: int, itemsize: int,
+                       method: str = "continuous") -> int:
+    """Estimate of the peak memory [bytes] of ``lqt.solve`` and of this command's copies.
+
+    Calibrated on peak RSS of the XLA CPU backend (float32 and float64, p = 2 and 4, B = 1 and
+    64, N = 1e5 and 5e5): per time step about 80 n^2 numbers for ``"continuous"`` (the Riccati
+    solution and its midpoints, the gains, the adjoint and forward step maps, intermediates) and
+    40 n^2 for ``"discrete"``; per reference and step about 4 (2n + m + p) (x, h, u, y and their
+    batch-last copies); plus the float64 reference held here. A safety factor of 1.5 on top.
+    """
+    per_step = (80 if method == "continuous" else 40) * n * n
+    per_reference_step = 4 * (2 * n + m + p)
+    numbers = samples * (per_step + batch * per_reference_step)
+    return int(1.5 * (numbers * itemsize + 2 * batch * samples * p * 8))
+
+
+def default_memory_budget() -> int:
+    """A quarter of the physical memory, or 4 GiB where it cannot be read."""
     try:
-        with os.fdopen(fd, mode) as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, OSError, ValueError):
+        return 4 * GiB
+    return total // 4 if total > 0 else 4 * GiB
 
 
-def save_npz(path: Path, **arrays) -> Path:
-    """Write an ``.npz`` atomically; returns ``path``."""
-    return _atomic_write(path, lambda f: np.savez(f, **arrays))
+def parse_size(text: str) -> float:
+    """``--max-memory``: bytes, with an optional K/M/G/T suffix (binary, ``B``/``iB`` optional),
+    or ``none`` for no limit."""
+    t = text.strip().lower()
+    if t in ("none", "off", "inf", "unlimited"):
+        return math.inf
+    for suffix in ("ib", "b"):
+        t = t.removesuffix(suffix)
+    scale = 1
+    if t and t[-1] in "kmgt":
+        scale, t = 1024 ** ("kmgt".index(t[-1]) + 1), t[:-1]
+    try:
+        value = float(t) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a size like 4G, 512M or 1e9, or 'none'; "
+                                         f"got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+    return value
 
 
-def save_json(path: Path, obj) -> Path:
-    """Write ``obj`` as indented JSON atomically (NumPy scalars as floats); returns ``path``."""
-    return _atomic_write(path, lambda f: json.dump(obj, f, indent=2, default=float), mode="w")
+def _size(nbytes: float) -> str:
+    return f"{nbytes / GiB:.2f} GiB" if nbytes >= GiB / 10 else f"{nbytes / 2**20:.1f} MiB"
+
+
+def check_out(out: Path) -> None:
+    """``--out`` must be (or become) a writable folder whose outputs are not folders."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    ancestor = out
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"--out {out}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: cannot write in {ancestor}")
+    for name in OUTPUTS:
+        if (out / name).exists() and not (out / name).is_file():
+            raise ValueError(f"--out {out}: {out / name} exists and is not a file")
+
+
+def _check_options(args) -> None:
+    for name, low, strict in (("q", 0.0, False), ("p", 0.0, True), ("s", 0.0, False)):
+        v = getattr(args, name)
+        if not math.isfinite(v) or v < low or (strict and v == low):
+            raise ValueError(f"--{name} must be a finite number {'>' if strict else '>='} {low:g}, "
+                             f"got {v}")
+    if args.dt is not None:
+        check_dt(args.dt, "--dt")
+
+
+# --- preview ---------------------------------------------------------------------------------
+
+
+def plot_preview(t, y, reference, path, *, title: str) -> str:
+    """The first few responses (solid) and references (dashed); returns what was drawn.
+
+    ``p == 2``: the xy paths (:func:`lqtjax.plotting.plot_xy_paths`); any other ``p``: each axis
+    (the first ``PREVIEW_AXES``) against time, one panel per axis.
+    """
+    from lqtjax import plotting
+
+    p = np.shape(y)[-1]
+    y = np.asarray(y).reshape(-1, *np.shape(y)[-2:])[:PREVIEW_REFERENCES]
+    ref = np.asarray(reference).reshape(-1, *np.shape(reference)[-2:])[:PREVIEW_REFERENCES]
+    if p == 2:
+        plotting.plot_xy_paths(y, references=ref, path=path, title=title)
+        return "xy paths"
+    rows = min(p, PREVIEW_AXES)
+    fig, axes = plotting.figure(nrows=rows, figsize=(6.5, 1.0 + 1.4 * rows))
+    t = np.asarray(t)
+    for i, ax in enumerate(axes):
+        for b in range(y.shape[0]):
+            ax.plot(t, y[b, :, i], "-", lw=1.3, color=f"C{b}")
+            ax.plot(t, ref[b, :, i], "--", lw=0.8, color=f"C{b}", alpha=0.7)
+        ax.set_ylabel(f"axis {i}")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title)
+    plotting.save(fig, path)
+    return f"each axis against time ({rows} of {p} axes)"
+
+
+# --- generate --------------------------------------------------------------------------------
 
 
 def _generate(args) -> int:
+    # everything that can be checked is checked before solving, and nothing is written before
+    # the solve and the summary have succeeded
+    _check_options(args)
+    out = Path(args.out)
+    check_out(out)
+
     import jax
 
     if args.x64:
@@ -95,40 +319,48 @@ def _generate(args) -> int:
 
     if args.input is None:
         dt = args.dt if args.dt is not None else DEFAULT_DT
-        reference, x0 = builtin_references(dt), None
+        reference, x0 = np.asarray(builtin_references(dt), np.float64), None
         source = "built-in §5 batch (lines + circular arcs, unit speed)"
     else:
         reference, file_dt, x0 = load_references(args.input)
         dt = args.dt if args.dt is not None else file_dt
         if dt is None:
-            raise ValueError(f"--input {args.input} has no 'dt': pass --dt")
+            raise ValueError(f"--input {args.input}: has no 'dt': pass --dt")
         source = str(args.input)
-    system = lqt.systems.double_integrator(int(np.shape(reference)[-1]))
+    *batch, samples, p = reference.shape
+    n_refs = math.prod(batch)
+    need = solve_memory_bytes(n_refs, samples, 2 * p, p, p, 8 if args.x64 else 4, args.method)
+    if need > args.max_memory:
+        where = f"--input {args.input}" if args.input is not None else "--dt"
+        raise ValueError(
+            f"{where}: solving {n_refs} reference(s) of {samples} samples x {p} axes needs about "
+            f"{_size(need)}, more than --max-memory {_size(args.max_memory)}: split the batch "
+            "into smaller files, use fewer samples (a larger dt), or raise --max-memory")
+
+    system = lqt.systems.double_integrator(p)
     weights = lqt.Weights(Q=args.q, P=args.p, S=args.s)
     if x0 is None:
-        x0 = lqt.rest_state(system, np.asarray(reference)[..., 0, :])  # at rest on r_0
+        x0 = lqt.rest_state(system, reference[..., 0, :])  # at rest on r_0
     start = time.perf_counter()
     sol = lqt.solve(system, weights, reference, dt, x0, method=args.method, horizon=args.horizon)
     jax.block_until_ready(sol)
     elapsed = time.perf_counter() - start
-    out = Path(args.out)
-    npz = save_npz(out / "trajectories.npz", t=sol.t, x=sol.x, u=sol.u, y=sol.y,
-                   reference=np.asarray(reference), cost=sol.cost, q=args.q, p=args.p, s=args.s,
-                   dt=dt, method=args.method, horizon=args.horizon)
-    from lqtjax import plotting
-
-    png = plotting.plot_xy_paths(np.asarray(sol.y)[:4], references=np.asarray(reference)[:4],
-                                 path=out / "preview.png",
-                                 title=f"LQT (solid) and references (dashed), q={args.q:g}")
-    err = np.linalg.norm(np.asarray(sol.y) - np.asarray(reference), axis=-1)
+    t, x, u, y, cost = (np.asarray(a) for a in (sol.t, sol.x, sol.u, sol.y, sol.cost))
+    err = np.linalg.norm(y - reference.astype(y.dtype), axis=-1)
+    title = f"LQT (solid) and references (dashed), q={args.q:g}"
+    with AtomicFiles(out) as files:
+        with open(files.stage("trajectories.npz"), "wb") as f:
+            np.savez(f, t=t, x=x, u=u, y=y, reference=reference, cost=cost, q=args.q, p=args.p,
+                     s=args.s, dt=dt, method=args.method, horizon=args.horizon)
+        preview = plot_preview(t, y, reference, files.stage("preview.png"), title=title)
     summary = {
-        "source": source, "references": int(np.prod(np.shape(reference)[:-2])),
-        "samples": int(np.shape(reference)[-2]), "dt": dt, "method": args.method,
-        "horizon": args.horizon, "q": args.q, "p": args.p, "s": args.s,
+        "source": source, "references": n_refs, "samples": samples, "axes": p, "dt": dt,
+        "method": args.method, "horizon": args.horizon, "q": args.q, "p": args.p, "s": args.s,
         "solve_seconds_incl_compile": round(elapsed, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
-        "peak_control": float(np.abs(np.asarray(sol.u)).max()),
-        "trajectories": str(npz), "preview": str(png),
+        "peak_control": float(np.abs(u).max()),
+        "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
+        "preview_shows": preview,
     }
     print(json.dumps(summary, indent=2))
     return 0
@@ -167,7 +399,10 @@ def _reproduce(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from lqtjax import __version__
+
     parser = argparse.ArgumentParser(prog="lqtjax", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="solve a batch of references and write trajectories")
     gen.add_argument("--input", type=Path, default=None,
@@ -181,6 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--method", choices=("continuous", "discrete"), default="continuous")
     gen.add_argument("--horizon", choices=("finite", "infinite"), default="finite")
     gen.add_argument("--x64", action="store_true", help="solve in float64")
+    budget = default_memory_budget()
+    gen.add_argument("--max-memory", type=parse_size, default=budget, metavar="SIZE",
+                     help="refuse a solve estimated to need more memory than this, e.g. 8G or "
+                          f"'none' (default: a quarter of physical memory, {_size(budget)})")
     gen.set_defaults(func=_generate)
     rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
     rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")
@@ -192,13 +431,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point ``lqtjax``."""
+    """Console entry point ``lqtjax``: 0 on success, 2 on an error (one line on stderr), 130 on
+    SIGINT, 143 on SIGTERM (both clean up their temporary files first)."""
     args = build_parser().parse_args(argv)
-    try:
-        return args.func(args)
-    except (ValueError, TypeError, FileNotFoundError) as err:
-        print(f"lqtjax {args.command}: error: {err}", file=sys.stderr)
-        return 2
+    prog = f"lqtjax {args.command}"
+    with _handler(signal.SIGTERM, _raise_terminated):
+        try:
+            return args.func(args)
+        except KeyboardInterrupt:
+            print(f"{prog}: interrupted", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except Terminated:
+            print(f"{prog}: terminated", file=sys.stderr)
+            return EXIT_TERMINATED
+        except (ValueError, TypeError, OSError) as err:
+            print(f"{prog}: error: {err}", file=sys.stderr)
+            return EXIT_ERROR
 
 
 if __name__ == "__main__":
