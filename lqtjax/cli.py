@@ -20,22 +20,20 @@ import importlib.util
 import json
 import math
 import os
-import signal
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from lqtjax.io import AtomicFiles, save_json, save_npz  # noqa: F401  (save_*: used by experiments/)
+from lqtjax.io import AtomicFiles, exit_on_signals, save_json, save_npz  # noqa: F401 (experiments/)
 
 DEFAULT_DT = 1e-3
 MAX_AXES = 64  # more reference axes than this is almost surely a transposed array
 PREVIEW_REFERENCES = 4
 PREVIEW_AXES = 8
 GiB = 2**30
-EXIT_ERROR, EXIT_INTERRUPTED, EXIT_TERMINATED = 2, 130, 143
+EXIT_ERROR, EXIT_INTERRUPTED = 2, 130  # and 143 on SIGTERM (lqtjax.io.exit_on_signals)
 OUTPUTS = ("trajectories.npz", "preview.png")
 
 
@@ -58,31 +56,6 @@ def builtin_references(dt: float = DEFAULT_DT):
     n_steps = int(np.ceil((max(ends) + 1.0) / dt))
     return jnp.stack([references.lines_and_arcs(dt, n_steps, radius=r, side_length=b,
                                                 corner_time=tc) for r, b, tc in variants])
-
-
-class Terminated(BaseException):
-    """Raised by the SIGTERM handler of :func:`main`.
-
-    A ``BaseException`` like ``KeyboardInterrupt``, so ``except Exception`` does not swallow it
-    and the clean-up of :class:`lqtjax.io.AtomicFiles` runs.
-    """
-
-
-def _raise_terminated(signum, frame):
-    raise Terminated()
-
-
-@contextlib.contextmanager
-def _handler(signum, handler):
-    """Install a signal handler for the block (skipped off the main thread, where Python cannot)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signum, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signum, previous)
 
 
 # --- input -----------------------------------------------------------------------------------
@@ -431,19 +404,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point ``lqtjax``: 0 on success, 2 on an error (one line on stderr), 130 on
-    SIGINT, 143 on SIGTERM (both clean up their temporary files first)."""
+    """Console entry point ``lqtjax``: 0 on success, 2 on an error (one line on stderr).
+
+    ``generate`` exits 130 on SIGINT and 143 on SIGTERM, with one line on stderr, at once and
+    without its temporary files (:func:`lqtjax.io.exit_on_signals`); ``reproduce`` exits 130 on
+    a ``KeyboardInterrupt``.
+    """
     args = build_parser().parse_args(argv)
     prog = f"lqtjax {args.command}"
-    with _handler(signal.SIGTERM, _raise_terminated):
+    guard = exit_on_signals(prog) if args.command == "generate" else contextlib.nullcontext()
+    with guard:
         try:
             return args.func(args)
         except KeyboardInterrupt:
             print(f"{prog}: interrupted", file=sys.stderr)
             return EXIT_INTERRUPTED
-        except Terminated:
-            print(f"{prog}: terminated", file=sys.stderr)
-            return EXIT_TERMINATED
         except (ValueError, TypeError, OSError) as err:
             print(f"{prog}: error: {err}", file=sys.stderr)
             return EXIT_ERROR

@@ -1,13 +1,19 @@
 """Atomic output files: all of a run's files appear together, or none of them does.
 
-:class:`AtomicFiles` stages every output in a hidden temporary file in the target folder
-(``.NAME.XXXXXXXX.tmp``) and renames them into place only when the ``with`` block ends without
-an exception. On any exception -- including ``KeyboardInterrupt`` and the exception the CLI's
-SIGTERM handler raises -- the temporaries are removed and the old files are left untouched, so
-a failure never leaves a mix of new and old files. SIGINT/SIGTERM are held back during the
-renames and the clean-up, so a signal cannot split them.
+:class:`AtomicFiles` stages every output in a hidden temporary folder inside the target folder
+(``.lqtjax-XXXXXXXX.tmp/``) and renames the files into place only when the ``with`` block ends
+without an exception; on an exception the temporary folder is removed and the old files are left
+untouched, so a failure never leaves a mix of new and old files. Temporaries that a writer makes
+for itself next to its file (:func:`lqtjax.plotting.save` does) go with the folder.
 
-Files are created with mode ``0o666 & ~umask`` (0644 under the usual umask 022), like ``open``,
+Signals: inside :func:`exit_on_signals`, SIGINT and SIGTERM remove every staged temporary folder,
+print one line and exit at once with 130 / 143 (``os._exit``). The handler does not raise an
+exception: one raised from a signal handler can land in a garbage-collector callback of JAX and be
+ignored (the run then goes on), and unwinding while XLA still computes in its threads can crash
+the interpreter on exit. The renames that publish the files, and the book-keeping, defer a signal
+until they are done, so a signal never splits them.
+
+Files are published with mode ``0o666 & ~umask`` (0644 under the usual umask 022), like ``open``,
 not the 0600 of :func:`tempfile.mkstemp`.
 """
 
@@ -16,13 +22,17 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
 
-_HELD_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_live: list[AtomicFiles] = []  # staged and not yet published or discarded
+_critical = 0  # > 0 while _live or the files are changed: a signal waits for the end
+_pending: tuple[int, str] | None = None  # (exit code, message) of a signal that waited
 
 
 def umask() -> int:
@@ -41,50 +51,87 @@ def umask() -> int:
 
 
 @contextlib.contextmanager
-def signals_held():
-    """Hold back SIGINT and SIGTERM (delivered when the block ends); a no-op where unsupported."""
-    try:
-        old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
-    except (AttributeError, OSError, ValueError):
-        yield
-        return
+def _signals_deferred():
+    global _critical
+    _critical += 1
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        _critical -= 1
+        if _critical == 0 and _pending is not None:
+            _exit(*_pending)
+
+
+def _exit(code: int, message: str) -> None:
+    global _critical, _pending
+    _critical, _pending = _critical + 1, None  # a second signal now only waits for os._exit
+    for files in list(_live):
+        files._discard()
+    with contextlib.suppress(OSError):
+        os.write(2, message.encode() + b"\n")
+    os._exit(code)
+
+
+@contextlib.contextmanager
+def exit_on_signals(prog: str):
+    """For the block: SIGINT exits 130 and SIGTERM 143, with ``prog: interrupted|terminated``
+    on stderr, after removing the temporaries of every unfinished :class:`AtomicFiles`.
+
+    Off the main thread (where Python cannot install handlers) this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    exits = {signal.SIGINT: (130, f"{prog}: interrupted"),
+             signal.SIGTERM: (143, f"{prog}: terminated")}
+
+    def handler(signum, frame):
+        global _pending
+        if _critical:
+            _pending = exits[signum]
+        else:
+            _exit(*exits[signum])
+
+    previous = {signum: signal.signal(signum, handler) for signum in exits}
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 class AtomicFiles:
     """Stage several output files in ``folder`` and publish them together.
 
     >>> with AtomicFiles(out) as files:                    # doctest: +SKIP
-    ...     with open(files.stage("a.npz"), "wb") as f:
-    ...         np.savez(f, x=x)
+    ...     np.savez(files.stage("a.npz"), x=x)
     ...     plot(..., path=files.stage("b.png"))
 
-    ``stage(name)`` returns the path of a new empty temporary file to write (or replace) in
-    place of ``folder / name``. ``folder`` is created on the first ``stage``; if it did not exist
-    and the block fails, it is removed again (when empty).
+    ``stage(name)`` returns the path to write in place of ``folder / name`` (same name, in the
+    temporary folder). ``folder`` is created on the first ``stage``; if it did not exist and the
+    block fails, it is removed again (when empty).
     """
 
     def __init__(self, folder):
         self.folder = Path(folder)
-        self._staged: dict[Path, Path] = {}  # final -> temporary
-        self._created: list[Path] = []  # folders this object created, innermost last
+        self._tmp: Path | None = None
+        self._names: list[str] = []
+        self._created: list[Path] = []  # folders made here, outermost first
 
-    def stage(self, name) -> Path:
-        final = self.folder / name
-        if final in self._staged:
-            raise ValueError(f"{final} is staged twice")
-        self._make_folder()
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-        os.close(fd)
-        self._staged[final] = Path(tmp)
-        return Path(tmp)
+    def stage(self, name: str) -> Path:
+        if Path(name).name != name or name in self._names:
+            raise ValueError(f"cannot stage {name!r}: a plain file name, once per AtomicFiles")
+        with _signals_deferred():
+            if self._tmp is None:
+                self._make_folder()
+                self._tmp = Path(tempfile.mkdtemp(prefix=".lqtjax-", suffix=".tmp",
+                                                  dir=self.folder))
+                _live.append(self)
+            self._names.append(name)
+        return self._tmp / name
 
     def _make_folder(self) -> None:
-        missing = []
-        folder = self.folder
+        missing, folder = [], self.folder
         while not folder.exists() and folder != folder.parent:
             missing.append(folder)
             folder = folder.parent
@@ -96,30 +143,33 @@ class AtomicFiles:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
-            with signals_held():
+        with _signals_deferred():
+            if exc_type is not None or self._tmp is None:
                 self._discard()
-            return
-        with signals_held():
+                return
             try:
                 mode = 0o666 & ~umask()
-                for tmp in self._staged.values():
-                    os.chmod(tmp, mode)
-                for final, tmp in self._staged.items():
-                    os.replace(tmp, final)
+                for name in self._names:
+                    os.chmod(self._tmp / name, mode)
+                for name in self._names:
+                    os.replace(self._tmp / name, self.folder / name)
             except BaseException:
                 self._discard()
                 raise
-        self._staged.clear()
+            self._created.clear()  # the folders now hold the outputs: keep them
+            self._discard()
 
     def _discard(self) -> None:
-        for tmp in self._staged.values():
-            tmp.unlink(missing_ok=True)
-        self._staged.clear()
-        for folder in reversed(self._created):
-            with contextlib.suppress(OSError):  # not empty (someone else wrote there): keep it
-                folder.rmdir()
-        self._created.clear()
+        with _signals_deferred():
+            if self._tmp is not None:
+                shutil.rmtree(self._tmp, ignore_errors=True)
+                self._tmp = None
+            for folder in reversed(self._created):
+                with contextlib.suppress(OSError):  # not empty (someone else wrote there)
+                    folder.rmdir()
+            self._created.clear()
+            if self in _live:
+                _live.remove(self)
 
 
 def atomic_write(path, write, mode: str = "wb") -> Path:
