@@ -1,6 +1,13 @@
 """The ``lqtjax`` command line: generate on the built-in batch and on a file, and bad input."""
 
+import argparse
 import json
+import math
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -8,6 +15,10 @@ import pytest
 
 import lqtjax as lqt
 from lqtjax import cli
+from lqtjax import io as lqt_io
+
+ROOT = Path(__file__).resolve().parents[1]
+OLD = b"old contents"
 
 
 def test_builtin_batch_is_the_paper_setting():
@@ -47,10 +58,256 @@ def test_generate_from_file(tmp_path):
     np.testing.assert_allclose(data["y"], sol.y, rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.parametrize("content", [dict(ref=np.zeros((10, 2))), dict(reference=np.zeros((1, 2)))])
-def test_bad_input_fails_cleanly(tmp_path, capsys, content):
-    np.savez(tmp_path / "bad.npz", dt=1e-3, **content)
+
+
+def _line(n=201, p=2, batch=(3,)):
+    """Unit-speed-ish straight lines: ``batch + (n, p)``."""
+    ramp = np.linspace(0.0, 1.0, n)[:, None] * np.linspace(1.0, 0.5, p)
+    return np.broadcast_to(ramp, (*batch, n, p)).copy()
+
+
+@pytest.fixture
+def old_out(tmp_path):
+    """An --out folder holding the outputs of an earlier run (which a failure must keep)."""
     out = tmp_path / "out"
-    assert cli.main(["generate", "--input", str(tmp_path / "bad.npz"), "--out", str(out)]) == 2
-    assert "error" in capsys.readouterr().err
-    assert not out.exists() or not any(out.iterdir())  # nothing partly written
+    out.mkdir()
+    for name in cli.OUTPUTS:
+        (out / name).write_bytes(OLD)
+    return out
+
+
+def assert_untouched(out):
+    assert sorted(os.listdir(out)) == sorted(cli.OUTPUTS)  # no new files, no .tmp left over
+    for name in cli.OUTPUTS:
+        assert (out / name).read_bytes() == OLD
+
+
+def _write_bad(path, kind):
+    if kind == "empty file":
+        path.write_bytes(b"")
+    elif kind == "truncated npz":
+        np.savez(path, reference=_line(), dt=5e-3)
+        path.write_bytes(path.read_bytes()[:300])
+    elif kind == "npy file":
+        with open(path, "wb") as f:
+            np.save(f, _line())
+    elif kind == "text file":
+        path.write_text("t,x,y\n0,0,0\n")
+    else:
+        content = {
+            "no reference": dict(ref=np.zeros((10, 2)), dt=1e-3),
+            "one sample": dict(reference=np.zeros((1, 2)), dt=1e-3),
+            "1-D reference": dict(reference=np.zeros(200), dt=1e-3),
+            "transposed": dict(reference=np.zeros((2, 2001)), dt=1e-3),
+            "too many axes": dict(reference=np.zeros((3, 200, 100)), dt=1e-3),
+            "empty batch": dict(reference=np.zeros((0, 201, 2)), dt=1e-3),
+            "NaN": dict(reference=np.full((201, 2), np.nan), dt=1e-3),
+            "complex": dict(reference=np.zeros((201, 2), complex), dt=1e-3),
+            "dt array": dict(reference=_line(), dt=np.array([1e-3, 2e-3])),
+            "dt negative": dict(reference=_line(), dt=-1e-3),
+            "x0 shape": dict(reference=_line(), dt=1e-3, x0=np.zeros(3)),
+            "pickled": dict(reference=np.array([None, 1], dtype=object), dt=1e-3),
+        }[kind]
+        with open(path, "wb") as f:  # keep the name exactly (np.savez(str) appends .npz)
+            np.savez(f, **content)
+
+
+BAD = ["empty file", "truncated npz", "npy file", "text file", "no reference", "one sample",
+       "1-D reference", "transposed", "too many axes", "empty batch", "NaN", "complex",
+       "dt array", "dt negative", "x0 shape", "pickled", "missing file"]
+
+
+@pytest.fixture
+def no_solve(monkeypatch):
+    """Bad input must be refused before lqt.solve (a transposed reference used to hang in it)."""
+    def solve(*args, **kwargs):
+        raise AssertionError("lqt.solve reached: the input was not checked first")
+    monkeypatch.setattr(lqt, "solve", solve)
+
+
+@pytest.mark.parametrize("kind", BAD)
+def test_bad_input_fails_cleanly(tmp_path, old_out, capsys, no_solve, kind):
+    path = tmp_path / ("in.npy" if kind == "npy file" else "in.npz")
+    if kind != "missing file":
+        _write_bad(path, kind)
+    handler = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["generate", "--input", str(path), "--out", str(old_out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"lqtjax generate: error: --input {path}: ")
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert_untouched(old_out)
+    assert signal.getsignal(signal.SIGTERM) == handler  # main restores the SIGTERM handler
+
+
+def test_bad_input_creates_no_folder(tmp_path, capsys, no_solve):
+    _write_bad(tmp_path / "in.npz", "transposed")
+    out = tmp_path / "new" / "out"
+    assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(out)]) == 2
+    assert "swapaxes" in capsys.readouterr().err  # says how to fix a transposed reference
+    assert not (tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize("out", ["file", "file/sub"])
+def test_out_naming_a_file(tmp_path, capsys, no_solve, out):
+    np.savez(tmp_path / "in.npz", reference=_line(), dt=5e-3)
+    (tmp_path / "file").write_bytes(OLD)
+    assert cli.main(["generate", "--input", str(tmp_path / "in.npz"),
+                     "--out", str(tmp_path / out)]) == 2
+    assert capsys.readouterr().err.startswith(f"lqtjax generate: error: --out {tmp_path / out}: ")
+    assert (tmp_path / "file").read_bytes() == OLD
+
+
+@pytest.mark.parametrize("option", [["--q", "nan"], ["--p", "0"], ["--s", "-1"], ["--dt", "0"]])
+def test_bad_options(tmp_path, old_out, capsys, no_solve, option):
+    np.savez(tmp_path / "in.npz", reference=_line(), dt=5e-3)
+    assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(old_out),
+                     *option]) == 2
+    assert capsys.readouterr().err.startswith(f"lqtjax generate: error: {option[0]} ")
+    assert_untouched(old_out)
+
+
+def test_memory_budget_refuses_before_solving(tmp_path, old_out, capsys, no_solve):
+    np.savez(tmp_path / "in.npz", reference=_line(), dt=5e-3)
+    assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(old_out),
+                     "--max-memory", "64K"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"lqtjax generate: error: --input {tmp_path / 'in.npz'}: ")
+    assert "MiB" in err and "--max-memory" in err and "split the batch" in err
+    assert_untouched(old_out)
+
+
+def test_memory_estimate():
+    # the reported case: N = 5e6 on the planar double integrator went past 10 GB
+    assert cli.solve_memory_bytes(1, 5_000_001, 4, 2, 2, 4) > 10 * 2**30
+    assert cli.solve_memory_bytes(1, 5_000_001, 4, 2, 2, 4) > cli.default_memory_budget() or (
+        cli.default_memory_budget() > 32 * 2**30)
+    small = cli.solve_memory_bytes(16, 2001, 4, 2, 2, 4)
+    assert small < 100 * 2**20  # the built-in batch is nowhere near any budget
+    assert cli.solve_memory_bytes(16, 2001, 4, 2, 2, 8) == pytest.approx(2 * small, rel=0.2)
+    assert 0 < cli.default_memory_budget() < math.inf
+
+
+def test_parse_size():
+    assert cli.parse_size("4G") == 4 * 2**30 == cli.parse_size("4GiB")
+    assert cli.parse_size("512m") == 512 * 2**20 and cli.parse_size("1e9") == 1e9
+    assert cli.parse_size("none") == math.inf
+    for bad in ("lots", "-1G", "0"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            cli.parse_size(bad)
+
+
+def test_late_failure_keeps_old_outputs(tmp_path, old_out, capsys, monkeypatch):
+    """A failure while writing the preview leaves neither a new npz nor a temporary."""
+    def plot_preview(*args, **kwargs):
+        raise ValueError("preview failed")
+    monkeypatch.setattr(cli, "plot_preview", plot_preview)
+    np.savez(tmp_path / "in.npz", reference=_line(), dt=5e-3)
+    assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(old_out)]) == 2
+    assert "preview failed" in capsys.readouterr().err
+    assert_untouched(old_out)
+
+
+@pytest.mark.parametrize("shape", [(2, 201, 3), (201, 1)])
+def test_any_number_of_axes(tmp_path, capsys, shape):
+    """p != 2 (and an unbatched reference) runs end to end, with a preview per axis over time."""
+    *batch, n, p = shape
+    np.savez(tmp_path / "in.npz", reference=_line(n, p, tuple(batch)), dt=5e-3)
+    out = tmp_path / "out"
+    old = os.umask(0o022)
+    try:
+        assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(out)]) == 0
+    finally:
+        os.umask(old)
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["axes"] == p and summary["references"] == math.prod(batch)
+    assert summary["preview_shows"].startswith("each axis against time")
+    assert summary["max_path_error"] < 0.1
+    data = np.load(out / "trajectories.npz")
+    assert data["y"].shape == shape and data["x"].shape == (*batch, n, 2 * p)
+    assert sorted(os.listdir(out)) == sorted(cli.OUTPUTS)
+    assert (out / "preview.png").stat().st_size > 1000
+    for name in cli.OUTPUTS:
+        assert (out / name).stat().st_mode & 0o777 == 0o644
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o027], ids=["umask022", "umask027"])
+def test_atomic_files_mode_follows_umask(tmp_path, mask):
+    old = os.umask(mask)
+    try:
+        cli.save_json(tmp_path / "a.json", {"x": np.float32(1.5)})
+        cli.save_npz(tmp_path / "b.npz", x=np.arange(3))
+    finally:
+        os.umask(old)
+    for name in ("a.json", "b.npz"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o666 & ~mask
+    assert json.loads((tmp_path / "a.json").read_text()) == {"x": 1.5}
+    assert sorted(os.listdir(tmp_path)) == ["a.json", "b.npz"]
+
+
+def test_atomic_files_all_or_nothing(tmp_path):
+    out = tmp_path / "new" / "out"
+    with pytest.raises(KeyboardInterrupt):
+        with lqt_io.AtomicFiles(out) as files:
+            files.stage("a").write_bytes(b"new")
+            raise KeyboardInterrupt
+    assert not (tmp_path / "new").exists()  # the folders it made are gone again
+    out.mkdir(parents=True)
+    (out / "a").write_bytes(OLD)
+    with lqt_io.AtomicFiles(out) as files:
+        files.stage("a").write_bytes(b"new")
+        files.stage("b").write_bytes(b"new")
+        assert (out / "a").read_bytes() == OLD and not (out / "b").exists()  # not before the end
+    assert sorted(os.listdir(out)) == ["a", "b"] and (out / "a").read_bytes() == b"new"
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["--version"])
+    assert exit_.value.code == 0
+    assert capsys.readouterr().out.strip() == f"lqtjax {lqt.__version__}"
+
+
+# Sends the signal to itself while np.savez writes trajectories.npz, or after the first of the
+# renames that publish the outputs: deterministic.
+_SIGNAL_MID_WRITE = """
+import os, signal, sys
+import numpy as np
+from lqtjax import cli
+sig, where = getattr(signal, sys.argv[1]), sys.argv[2]
+savez, replace = np.savez, os.replace
+def interrupted_savez(f, *args, **kwargs):
+    f.write(b"partial")
+    os.kill(os.getpid(), sig)
+    savez(f, *args, **kwargs)
+def interrupted_replace(src, dst):
+    replace(src, dst)
+    if os.path.basename(dst) == "trajectories.npz":  # published first, preview.png to follow
+        os.kill(os.getpid(), sig)
+if where == "write":
+    np.savez = interrupted_savez
+else:
+    os.replace = interrupted_replace
+sys.exit(cli.main(sys.argv[3:]))
+"""
+
+
+@pytest.mark.parametrize("name, code, message, where", [
+    ("SIGINT", 130, "lqtjax generate: interrupted", "write"),
+    ("SIGTERM", 143, "lqtjax generate: terminated", "write"),
+    ("SIGTERM", 143, "lqtjax generate: terminated", "rename"),
+])
+def test_signal_during_write(tmp_path, old_out, name, code, message, where):
+    np.savez(tmp_path / "in.npz", reference=_line(), dt=5e-3)
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu"}
+    run = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_MID_WRITE, name, where, "generate", "--input",
+         str(tmp_path / "in.npz"), "--out", str(old_out)],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert run.returncode == code, run.stderr
+    assert run.stderr.strip().splitlines()[-1] == message and "Traceback" not in run.stderr
+    if where == "write":
+        assert_untouched(old_out)  # the partly written temporary is gone, the old files are kept
+    else:  # the signal waits until all outputs are renamed into place: all new, no temporaries
+        assert sorted(os.listdir(old_out)) == sorted(cli.OUTPUTS)
+        assert all((old_out / name).read_bytes() != OLD for name in cli.OUTPUTS)
+        assert np.load(old_out / "trajectories.npz")["y"].shape == (3, 201, 2)
