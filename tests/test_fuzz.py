@@ -1,0 +1,294 @@
+"""Property-based fuzzing of ``lqt.solve`` against the independent oracles in tests/oracles.py.
+
+Every draw is classified (see ``classify``):
+  ok                   agrees with the oracle within TOL
+  wrong                finite but disagrees
+  silent_nan           returned non-finite values without raising
+  justified_rejection  ValueError matching an entry of JUSTIFIED_REJECTIONS (a genuine numerical
+                       limit of the chosen method), under that entry's condition
+  false_rejection      any other ValueError/TypeError on a valid problem
+The suite fails on wrong, silent_nan and false_rejection.
+
+Profiles (hypothesis, derandomised): ``LQTJAX_FUZZ=fast`` (default, ~1 min on 2 cores) and
+``LQTJAX_FUZZ=long`` (``make fuzz``: 10,000 discrete and 1,000 continuous examples, each with
+BATCH references). ``LQTJAX_FUZZ_COLLECT=1`` records every example and fails once at the end
+(``test_zz_fuzz_summary``) so the counts are complete; ``LQTJAX_FUZZ_REPORT=path`` writes the
+summary JSON (counts per class and error vs rho*dt per (method, horizon)).
+``LQTJAX_FUZZ_TERMINAL=zero`` makes the infinite-horizon oracle use h_N = 0 (the pre-fix code).
+
+Regression cases from the issue: ``test_regression_*`` (pytest -k regression).
+"""
+
+import json
+import math
+import os
+import re
+from collections import Counter, defaultdict
+
+import numpy as np
+import oracles as O
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import lqtjax as lqt
+
+pytestmark = pytest.mark.fuzz
+
+PROFILE = os.environ.get("LQTJAX_FUZZ", "fast")
+COLLECT = os.environ.get("LQTJAX_FUZZ_COLLECT", "") not in ("", "0")
+TERMINAL = os.environ.get("LQTJAX_FUZZ_TERMINAL", "steady")  # "zero": pre-fix h_N = 0
+BATCH = 2  # references per solve (one compile, one Riccati pass, BATCH oracle solves)
+
+# examples per (method, horizon) test; totals: fast 80 discrete / 24 continuous
+EXAMPLES = {
+    "fast": {"discrete": 40, "continuous": 12},
+    "medium": {"discrete": 400, "continuous": 60},
+    "long": {"discrete": 5000, "continuous": 500},
+}[PROFILE]
+# (n, m, p), N, dt: a small set, so the jit cache (keyed on shapes and dt) is reused
+_FAST_CONFIGS = [((1, 1, 1), 20, 1e-3), ((2, 1, 1), 30, 1e-2), ((3, 2, 2), 40, 5e-2)]
+_LONG_CONFIGS = [(s, N, dt) for s in [(1, 1, 1), (2, 1, 1), (3, 2, 2), (4, 2, 1), (6, 3, 3)]
+                 for N in (10, 100, 400) for dt in (1e-4, 1e-3, 1e-2, 5e-2)]
+CONFIGS = _FAST_CONFIGS if PROFILE == "fast" else _LONG_CONFIGS
+
+TOL = {"discrete": 1e-8, "continuous": 1e-8}  # relative (max-norm) on u, x and |J|
+BVP_MAX_RHO_DT = 3.0  # above this the exact BVP loses digits (exp(H dt)); use solve_ivp (Radau)
+
+# (method, message pattern, condition on the draw's metrics, why it is a genuine limit)
+JUSTIFIED_REJECTIONS = [
+    ("continuous", r"too large for method='continuous'", lambda m: m["rho_dt"] >= 1.0,
+     "dt beyond the continuous scheme's stability/conditioning limit (rho*dt >= 1)"),
+    ("continuous", r"produced non-finite values",
+     lambda m: max(m["rho_dt"], m["rho_f_dt"]) >= 1.0,
+     "overflow of the continuous scheme on a stiff draw (rho*dt or rho_f*dt >= 1)"),
+]
+BAD = ("wrong", "silent_nan", "false_rejection")
+RECORDS: list[dict] = []
+
+
+# ----------------------------------------------------------------------------- draws
+def _psd(rng, k, rank, scale):
+    L = rng.standard_normal((k, rank))
+    return scale * (L @ L.T) / max(rank, 1)
+
+
+def _system(rng, kind, n, m, p, a_scale):
+    if kind == "chain":  # integrator chain with random damping
+        A = np.diag(np.ones(n - 1), 1)
+        A[-1] = -np.abs(rng.standard_normal(n)) * rng.uniform(0, 1)
+        B = np.zeros((n, m))
+        B[-1] = rng.standard_normal(m)
+        B[:, 1:] += 0.1 * rng.standard_normal((n, m - 1))
+        A, B = A * a_scale, B * a_scale
+    else:
+        A = a_scale * rng.standard_normal((n, n)) / math.sqrt(n)
+        B = a_scale * rng.standard_normal((n, m))
+    D = rng.standard_normal((p, n))
+    return A, B, D
+
+
+def _reference(rng, kind, N, p, dt):
+    t = dt * np.arange(N + 1)
+    tf = t[-1]
+    if kind == "constant":
+        return np.broadcast_to(rng.standard_normal(p), (N + 1, p)).copy()
+    if kind == "pwlinear":  # a few random knots, straight lines in between
+        k = rng.integers(2, 6)
+        knots = np.sort(np.concatenate([[0.0, tf], rng.uniform(0, tf, k)]))
+        vals = rng.standard_normal((knots.size, p))
+        return np.stack([np.interp(t, knots, vals[:, j]) for j in range(p)], axis=1)
+    if kind == "walk":  # a new slope every sample
+        return np.cumsum(rng.standard_normal((N + 1, p)), axis=0) / math.sqrt(N)
+    w = rng.uniform(0.2, 3.0, (3, p)) * 2 * np.pi / tf  # smooth: sum of sinusoids
+    ph = rng.uniform(0, 2 * np.pi, (3, p))
+    return np.sum(np.sin(w[None] * t[:, None, None] + ph[None]), axis=1) / 3
+
+
+@st.composite
+def problems(draw, horizon):
+    cfg = draw(st.sampled_from(CONFIGS))
+    (n, m, p), N, dt = cfg
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    a_scale = 10 ** draw(st.floats(-1, 1.5))
+    qp = 10 ** draw(st.floats(-4, 8))  # weight scale ratio q/p
+    s_ratio = draw(st.sampled_from([0.0, 1e-2, 1.0, 1e2, 1e4]))
+    A, B, D = _system(rng, draw(st.sampled_from(["random", "chain"])), n, m, p, a_scale)
+    P = _psd(rng, m, m, 1.0) + 0.1 * np.eye(m)
+    p_scale = 10 ** rng.uniform(-3, 2)
+    P *= p_scale
+    q_rank = p if horizon == "infinite" else int(rng.integers(0, p + 1))
+    Q = _psd(rng, p, q_rank, qp * p_scale) if q_rank else np.zeros((p, p))
+    S = _psd(rng, p, int(rng.integers(1, p + 1)), s_ratio * qp * p_scale)
+    rkind = draw(st.sampled_from(["constant", "pwlinear", "walk", "smooth"]))
+    r = np.stack([_reference(rng, rkind, N, p, dt) for _ in range(BATCH)])
+    x0 = rng.standard_normal((BATCH, n)) * draw(st.sampled_from([0.0, 1.0]))
+    return {"A": A, "B": B, "D": D, "Q": Q, "P": P, "S": S, "r": r, "x0": x0, "dt": dt,
+            "cfg": cfg, "seed": seed, "qp": qp, "rkind": rkind}
+
+
+def _pbh_ok(A, B, discrete_dt=None, margin=1e-6):
+    """(A, B) stabilisable by PBH with a margin (for detectability pass A', C')."""
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        unstable = lam.real >= -margin
+        if unstable:
+            M = np.hstack([A - lam * np.eye(n), B])
+            sv = np.linalg.svd(M, compute_uv=False)
+            if sv[-1] < 1e-6 * max(np.abs(M).max(), 1.0):
+                return False
+    return True
+
+
+def valid_infinite(pr, method):
+    A, B, D, Q, P = (pr[k] for k in "ABDQP")
+    if not (_pbh_ok(A, B) and _pbh_ok(A.T, (D.T @ Q @ D).T)):
+        return False
+    try:
+        if method == "discrete":
+            O.dare_gain(A, B, D, Q, P, pr["dt"])
+        else:
+            O.care_gain(A, B, D, Q, P)
+    except O.OracleError:
+        return False
+    return True
+
+
+# ----------------------------------------------------------------------------- one run
+def oracle(pr, method, horizon, b):
+    args = (pr["A"], pr["B"], pr["D"], pr["Q"], pr["P"], pr["S"], pr["r"][b], pr["x0"][b],
+            pr["dt"])
+    if method == "discrete":
+        if horizon == "finite":
+            return O.discrete_kkt(*args)
+        return O.discrete_dp(*args, horizon="infinite", terminal=TERMINAL)
+    if pr["rho_dt"] <= BVP_MAX_RHO_DT:
+        return O.continuous_bvp(*args, horizon=horizon, terminal=TERMINAL)
+    return O.continuous_ivp(*args, horizon=horizon, terminal=TERMINAL)
+
+
+def metrics(pr):
+    rho, rho_f = O.stiffness(*(pr[k] for k in "ABDQPS"))
+    return {"rho_dt": rho * pr["dt"], "rho_f_dt": rho_f * pr["dt"]}
+
+
+def classify(pr, method, horizon):
+    """Run lqt.solve on the draw and return its record (class, errors, stiffness)."""
+    rec = {"method": method, "horizon": horizon, "cfg": str(pr["cfg"]), "seed": pr["seed"],
+           "qp": pr["qp"], "rkind": pr["rkind"], **metrics(pr)}
+    pr.update(rec)
+    try:
+        refs = [oracle(pr, method, horizon, b) for b in range(BATCH)]
+    except O.OracleError:
+        return None  # the oracle cannot solve this draw: skip it
+    try:
+        sol = lqt.solve(lqt.LinearSystem(pr["A"], pr["B"], pr["D"]),
+                        lqt.Weights(pr["Q"], pr["P"], pr["S"]), pr["r"], pr["dt"], pr["x0"],
+                        method=method, horizon=horizon)
+    except (ValueError, TypeError) as err:
+        rec["message"] = str(err)[:300]
+        rec["class"] = "false_rejection"
+        for meth, pat, cond, _ in JUSTIFIED_REJECTIONS:
+            if isinstance(err, ValueError) and meth == method and re.search(pat, str(err)) \
+                    and cond(rec):
+                rec["class"] = "justified_rejection"
+        return rec
+    u, x, J = np.asarray(sol.u), np.asarray(sol.x), np.asarray(sol.cost)
+    if not (np.all(np.isfinite(u)) and np.all(np.isfinite(x)) and np.all(np.isfinite(J))):
+        rec["class"] = "silent_nan"
+        return rec
+    eu = ex = ec = 0.0
+    for b, ref in enumerate(refs):
+        ub = u[b, :-1] if method == "discrete" else u[b]
+        eu = max(eu, O.rel_err(ub, ref.u, 1e-10))
+        ex = max(ex, O.rel_err(x[b], ref.x, 1e-10))
+        ec = max(ec, abs(float(J[b]) - ref.cost) / (abs(ref.cost) + 1e-14))
+    rec.update(err_u=eu, err_x=ex, err_cost=ec)
+    rec["class"] = "ok" if max(eu, ex, ec) <= TOL[method] else "wrong"
+    return rec
+
+
+def _check(rec):
+    if rec is None:
+        return
+    RECORDS.append(rec)
+    if not COLLECT:
+        assert rec["class"] not in BAD, rec
+
+
+def _fuzz_settings(method):
+    return settings(max_examples=EXAMPLES[method],
+                    suppress_health_check=list(HealthCheck), deadline=None)
+
+
+@pytest.mark.parametrize("horizon", ["finite", "infinite"])
+def test_fuzz_discrete(horizon):
+    @_fuzz_settings("discrete")
+    @given(pr=problems(horizon))
+    def run(pr):
+        if horizon == "infinite" and not valid_infinite(pr, "discrete"):
+            return
+        _check(classify(pr, "discrete", horizon))
+
+    run()
+
+
+@pytest.mark.parametrize("horizon", ["finite", "infinite"])
+def test_fuzz_continuous(horizon):
+    @_fuzz_settings("continuous")
+    @given(pr=problems(horizon))
+    def run(pr):
+        if horizon == "infinite" and not valid_infinite(pr, "continuous"):
+            return
+        _check(classify(pr, "continuous", horizon))
+
+    run()
+
+
+# ----------------------------------------------------------------------------- summary
+RHO_BINS = [0.0, 1e-3, 1e-2, 1e-1, 0.3, 1.0, 3.0, 10.0, math.inf]
+
+
+def summarise(records):
+    """Counts per class and error-vs-rho*dt (and rho_f*dt) tables per (method, horizon)."""
+    out = {}
+    groups = defaultdict(list)
+    for rec in records:
+        groups[f"{rec['method']}/{rec['horizon']}"].append(rec)
+    for key, recs in sorted(groups.items()):
+        tables = {}
+        for col in ("rho_dt", "rho_f_dt"):
+            rows = []
+            for lo, hi in zip(RHO_BINS[:-1], RHO_BINS[1:], strict=True):
+                sel = [r for r in recs if lo <= r[col] < hi]
+                errs = [max(r["err_u"], r["err_x"], r["err_cost"]) for r in sel if "err_u" in r]
+                rows.append({"bin": [lo, hi], "n": len(sel),
+                             "classes": dict(Counter(r["class"] for r in sel)),
+                             "max_err": max(errs) if errs else None,
+                             "median_err": float(np.median(errs)) if errs else None})
+            tables[col] = rows
+        worst = sorted((r for r in recs if "err_u" in r),
+                       key=lambda r: -max(r["err_u"], r["err_x"], r["err_cost"]))[:5]
+        out[key] = {"counts": dict(Counter(r["class"] for r in recs)), "by": tables,
+                    "worst": worst,
+                    "rejections": [r for r in recs if "rejection" in r["class"]][:10]}
+    return out
+
+
+def test_zz_fuzz_summary():
+    """Print (and with LQTJAX_FUZZ_REPORT, write) the summary; in collect mode fail on BAD."""
+    summary = summarise(RECORDS)
+    report = {"profile": PROFILE, "terminal": TERMINAL, "batch": BATCH, "tol": TOL,
+              "examples": len(RECORDS), "summary": summary,
+              "justified_rejections": [j[3] for j in JUSTIFIED_REJECTIONS]}
+    path = os.environ.get("LQTJAX_FUZZ_REPORT")
+    if path:
+        os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+        with open(path, "w") as f:
+            json.dump(report, f, indent=1, default=str)
+    for key, s in summary.items():
+        print(key, s["counts"])
+    if COLLECT:
+        bad = Counter(r["class"] for r in RECORDS if r["class"] in BAD)
+        assert not bad, {k: s["counts"] for k, s in summary.items()}
