@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: demo test reproduce bench clean
+.PHONY: demo test reproduce bench clean fuzz
 
 # (re)build the environment whenever pyproject.toml changes
 $(VENV)/.installed: pyproject.toml
@@ -29,3 +29,10 @@ bench: $(VENV)/.installed
 
 clean:
 	rm -rf results .pytest_cache .ruff_cache
+
+# property-based fuzzing against the independent oracles (tests/oracles.py), long profile:
+# 10,000 discrete and 1,000 continuous examples; summary in results/fuzz_report.json
+fuzz: $(VENV)/.installed
+	mkdir -p results
+	LQTJAX_FUZZ=long LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_REPORT=results/fuzz_report.json \
+		$(PY) -m pytest -q -s -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary"

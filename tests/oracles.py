@@ -11,7 +11,8 @@ J = 1/2 e(t_f)' S e(t_f) + 1/2 int_0^{t_f} (e'Qe + u'Pu) dt.
   (``terminal="steady"``) or h_N = 0 (``terminal="zero"``, what the solver did before the fix).
 * ``continuous_ivp``: r piecewise linear between samples; R (15)-(16) and h (17)-(18) backward,
   then x (19) and the running cost forward, all by ``scipy.integrate.solve_ivp`` (Radau: stiff
-  terminal transients and the kinks of r at t_k defeat DOP853's error estimate, ~1e-7). ``horizon="infinite"``: CARE gain, steady-state (or zero) terminal adjoint.
+  terminal transients and the kinks of r at t_k defeat DOP853's error estimate, ~1e-7).
+  ``horizon="infinite"``: CARE gain, steady-state (or zero) terminal adjoint.
 * ``continuous_bvp``: the same continuous problem as the linear two-point boundary-value problem
   of the Hamiltonian system z = (x, lambda), lambda = R x + h, solved exactly on the grid for
   piecewise-linear r (first-order-hold transition of each interval, one sparse solve). Exact up
@@ -225,7 +226,7 @@ def continuous_ivp(A, B, D, Q, P, S, r, x0, dt, *, horizon="finite", terminal="s
                    rtol=1e-11, method=None) -> Result:
     """Continuous-time optimum for piecewise-linear r, by solve_ivp, evaluated on the grid."""
     r = np.asarray(r, float)
-    n, m = B.shape
+    n = B.shape[0]
     N = r.shape[0] - 1
     tf = N * dt
     t = dt * np.arange(N + 1)
@@ -306,8 +307,7 @@ def continuous_bvp(A, B, D, Q, P, S, r, x0, dt, *, horizon="finite", terminal="s
     The running cost is integrated exactly per interval by Van Loan's block exponential.
     """
     r = np.asarray(r, float)
-    n, m = B.shape
-    p = D.shape[0]
+    n, p = B.shape[0], D.shape[0]
     N = r.shape[0] - 1
     Hm = hamiltonian(A, B, D, Q, P)
     E = np.vstack([np.zeros((n, p)), D.T @ Q])

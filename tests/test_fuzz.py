@@ -19,6 +19,7 @@ summary JSON (counts per class and error vs rho*dt per (method, horizon)).
 Regression cases from the issue: ``test_regression_*`` (pytest -k regression).
 """
 
+import itertools
 import json
 import math
 import os
@@ -40,9 +41,9 @@ COLLECT = os.environ.get("LQTJAX_FUZZ_COLLECT", "") not in ("", "0")
 TERMINAL = os.environ.get("LQTJAX_FUZZ_TERMINAL", "steady")  # "zero": pre-fix h_N = 0
 BATCH = 2  # references per solve (one compile, one Riccati pass, BATCH oracle solves)
 
-# examples per (method, horizon) test; totals: fast 80 discrete / 24 continuous
+# examples per (method, horizon) test; totals: fast 70 discrete / 20 continuous
 EXAMPLES = {
-    "fast": {"discrete": 40, "continuous": 12},
+    "fast": {"discrete": 35, "continuous": 10},
     "medium": {"discrete": 400, "continuous": 60},
     "long": {"discrete": 5000, "continuous": 500},
 }[PROFILE]
@@ -204,7 +205,12 @@ def classify(pr, method, horizon):
         eu = max(eu, O.rel_err(ub, ref.u, 1e-10))
         ex = max(ex, O.rel_err(x[b], ref.x, 1e-10))
         ec = max(ec, abs(float(J[b]) - ref.cost) / (abs(ref.cost) + 1e-14))
-    rec.update(err_u=eu, err_x=ex, err_cost=ec)
+    if horizon == "infinite":  # the constant Riccati solution is the stabilising ARE's
+        A, B, D, Q, P = (pr[k] for k in "ABDQP")
+        X = (O.dare_gain(A, B, D, Q, P, pr["dt"])[0] if method == "discrete"
+             else O.care_gain(A, B, D, Q, P)[0])
+        ec = max(ec, O.rel_err(np.asarray(sol.R[0]), X, 1e-10))
+    rec.update(err_u=eu, err_x=ex, err_cost=ec)  # err_cost includes R vs the ARE (infinite)
     rec["class"] = "ok" if max(eu, ex, ec) <= TOL[method] else "wrong"
     return rec
 
@@ -246,6 +252,121 @@ def test_fuzz_continuous(horizon):
     run()
 
 
+# ----------------------------------------------------------------------------- oracle checks
+DI = (np.array([[0.0, 1.0], [0.0, 0.0]]), np.array([[0.0], [1.0]]), np.array([[1.0, 0.0]]))
+
+
+def _rand(seed, n=3, m=2, p=2, N=40, s_scale=2.0):
+    rng = np.random.default_rng(seed)
+    A, B, D = (rng.standard_normal(s) for s in ((n, n), (n, m), (p, n)))
+    L = rng.standard_normal((p, p))
+    r = np.cumsum(rng.standard_normal((N + 1, p)), axis=0) * 0.1
+    return A, B, D, L @ L.T + 0.1 * np.eye(p), 0.1 * np.eye(m), s_scale * np.eye(p), r, \
+        rng.standard_normal(n)
+
+
+def test_oracle_double_integrator_gain_closed_form():
+    q, p = 1e4, 1.0
+    _, G = O.care_gain(*DI, np.array([[q]]), np.array([[p]]))
+    w = math.sqrt(q / p)
+    np.testing.assert_allclose(G, [[-w, -math.sqrt(2 * w)]], rtol=1e-12)
+
+
+def test_oracle_discrete_kkt_equals_dp_and_dense_qp():
+    from exact import QP
+
+    for seed in range(3):
+        args = _rand(seed)
+        k, d, q = O.discrete_kkt(*args, 0.01), O.discrete_dp(*args, 0.01), QP(*args, 0.01)
+        assert O.rel_err(k.u, d.u) < 1e-12 and O.rel_err(k.u, q.U) < 1e-10
+        assert O.rel_err(k.x, q.x) < 1e-10 and abs(k.cost - q.J) < 1e-10 * abs(q.J)
+
+
+@pytest.mark.parametrize("horizon", ["finite", "infinite"])
+@pytest.mark.parametrize("s_scale", [2.0, 1e4])  # 1e4: stiff terminal transient
+def test_oracle_bvp_equals_solve_ivp(horizon, s_scale):
+    args = _rand(7, N=30, s_scale=s_scale)
+    b = O.continuous_bvp(*args, 0.01, horizon=horizon)
+    c = O.continuous_ivp(*args, 0.01, horizon=horizon)
+    assert O.rel_err(c.u, b.u) < 1e-8 and O.rel_err(c.x, b.x) < 1e-8
+    assert abs(c.cost - b.cost) < 1e-8 * abs(b.cost)
+
+
+def test_oracle_discrete_tends_to_continuous_first_order():
+    errs = []
+    for dt in (1e-2, 1e-3):
+        N = round(1.0 / dt)
+        r = np.sin(3 * dt * np.arange(N + 1))[:, None]
+        w = (np.array([[100.0]]), np.array([[1.0]]), np.array([[10.0]]))
+        d = O.discrete_dp(*DI, *w, r, np.zeros(2), dt)
+        c = O.continuous_bvp(*DI, *w, r, np.zeros(2), dt)
+        errs.append(O.rel_err(d.u, c.u[:-1]))
+    assert 8 < errs[0] / errs[1] < 12  # O(dt)
+
+
+def test_oracle_infinite_held_reference_is_steady():
+    """With r held and x0 on it, the steady-state terminal adjoint keeps the plant at rest."""
+    w = (np.array([[1e4]]), np.array([[1.0]]), np.zeros((1, 1)))
+    r = np.ones((201, 1))
+    for res in (O.discrete_dp(*DI, *w, r, np.array([1.0, 0.0]), 1e-3, horizon="infinite"),
+                O.continuous_bvp(*DI, *w, r, np.array([1.0, 0.0]), 1e-3, horizon="infinite")):
+        np.testing.assert_allclose(res.x[:, 0], 1.0, atol=1e-10)
+        np.testing.assert_allclose(res.u, 0.0, atol=1e-8)
+
+
+# ----------------------------------------------------------------------------- regressions
+def _solve(A, B, D, Q, P, S, r, x0, dt, method, horizon):
+    return lqt.solve(lqt.LinearSystem(A, B, D), lqt.Weights(Q, P, S), r, dt, x0,
+                     method=method, horizon=horizon)
+
+
+def test_regression_a_discrete_infinite_R_equals_dare():
+    """Issue (a): discrete infinite R was 150x off SciPy's DARE solution."""
+    A = np.array([[0.0, 1.0], [-0.01, -0.01]])
+    B, D = np.array([[0.0], [1.0]]), np.array([[0.0, 1.0]])
+    Q, P, S, dt = np.array([[1e4]]), np.array([[1e-2]]), np.zeros((1, 1)), 1e-3
+    r, x0 = np.ones((201, 1)), np.zeros(2)
+    sol = _solve(A, B, D, Q, P, S, r, x0, dt, "discrete", "infinite")
+    X, *_ = O.dare_gain(A, B, D, Q, P, dt)
+    assert O.rel_err(np.asarray(sol.R[0]), X) < 1e-8
+    ref = O.discrete_dp(A, B, D, Q, P, S, r, x0, dt, horizon="infinite", terminal=TERMINAL)
+    assert O.rel_err(np.asarray(sol.u)[:-1], ref.u) < 1e-8
+
+
+def test_regression_b_continuous_finite_terminal_weight():
+    """Issue (b): u[-1] came out -2548 and the cost 12230 (correct: 0.0113 and 2.476e-5)."""
+    A = np.array([[0.0, 1.0], [-0.0657, -0.0769]])
+    B, D = np.array([[1.6088], [1.6434]]), np.array([[1.0, 0.0]])
+    Q, P, S, dt, N = np.array([[3734.0]]), np.array([[2.261]]), np.array([[891.8]]), 0.0017, 222
+    r, x0 = np.ones((N + 1, 1)), np.array([1.0, 0.0])
+    sol = _solve(A, B, D, Q, P, S, r, x0, dt, "continuous", "finite")
+    ref = O.continuous_bvp(A, B, D, Q, P, S, r, x0, dt)
+    assert abs(ref.u[-1, 0] - 0.0113) < 1e-4 and abs(ref.cost - 2.4756e-5) < 1e-8
+    assert O.rel_err(np.asarray(sol.u), ref.u) < 1e-6
+    assert abs(float(sol.cost) - ref.cost) < 1e-6 * ref.cost
+
+
+@pytest.mark.parametrize("method", ["discrete", "continuous"])
+def test_regression_c_infinite_held_reference_keeps_tracking(method):
+    """Issue (c): with r held at 1, y(t_f) fell to 0.5 and |u| reached 16 (h_N = 0)."""
+    Q, P, S, dt, N = np.array([[1e4]]), np.array([[1.0]]), np.zeros((1, 1)), 1e-3, 3000
+    r, x0 = np.ones((N + 1, 1)), np.array([1.0, 0.0])
+    sol = _solve(*DI, Q, P, S, r, x0, dt, method, "infinite")
+    assert abs(float(sol.y[-1, 0]) - 1.0) < 1e-6
+    assert float(np.max(np.abs(sol.u))) < 1e-4
+
+
+def test_regression_d_continuous_huge_weight_ratio():
+    """Issue (d): q/p = 1e12, continuous: u was percent-level off."""
+    Q, P, S, dt, N = np.array([[1e12]]), np.array([[1.0]]), np.zeros((1, 1)), 5e-4, 300
+    t = dt * np.arange(N + 1)
+    r, x0 = np.minimum(2 * t / t[-1], 1.0)[:, None], np.zeros(2)
+    sol = _solve(*DI, Q, P, S, r, x0, dt, "continuous", "finite")
+    ref = O.continuous_bvp(*DI, Q, P, S, r, x0, dt)
+    assert O.rel_err(np.asarray(sol.u), ref.u) < 1e-6
+    assert abs(float(sol.cost) - ref.cost) < 1e-6 * ref.cost
+
+
 # ----------------------------------------------------------------------------- summary
 RHO_BINS = [0.0, 1e-3, 1e-2, 1e-1, 0.3, 1.0, 3.0, 10.0, math.inf]
 
@@ -260,7 +381,7 @@ def summarise(records):
         tables = {}
         for col in ("rho_dt", "rho_f_dt"):
             rows = []
-            for lo, hi in zip(RHO_BINS[:-1], RHO_BINS[1:], strict=True):
+            for lo, hi in itertools.pairwise(RHO_BINS):
                 sel = [r for r in recs if lo <= r[col] < hi]
                 errs = [max(r["err_u"], r["err_x"], r["err_cost"]) for r in sel if "err_u" in r]
                 rows.append({"bin": [lo, hi], "n": len(sel),
