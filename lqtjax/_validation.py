@@ -1,9 +1,11 @@
 """Input checks for :func:`lqtjax.solve`.
 
 Type, dtype and shape checks run at trace time (they also fire under a user's ``jit``: dtype and
-shape are static). Value checks (finite, symmetric, definite, stabilisable, dt small enough for
-RK4) run only on concrete arrays: under a user's ``jit``/``vmap``/``grad`` the traced values are
-skipped, and a failing problem shows up as non-finite ``Solution.cost`` instead.
+shape are static). Value checks of the small matrices (symmetric, definite, stabilisable, dt
+within the continuous scheme's conditioning bound) run on the host, only on concrete arrays.
+The checks of the large arrays (finite reference and x0) and of the results (finite, ARE
+certified) run on the device inside the solve and come back as ``Solution.status``: under a
+user's ``jit``/``vmap``/``grad`` nothing can raise, read ``sol.status`` or call ``lqt.check``.
 
 Dtypes: float32 and float64 arrays, integer arrays (promoted to the default float), Python
 numbers, lists and tuples are accepted. Bool, string, object and other non-numeric arrays are a

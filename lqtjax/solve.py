@@ -25,11 +25,15 @@ from lqtjax.weights import Weights, as_matrices
 OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
 
 # Bits of ``Solution.status`` (0: every check passed).
-STATUS_INPUT_NONFINITE = 1  # the reference, x0, the plant or the weights hold NaN/inf
+STATUS_REFERENCE_NONFINITE = 1  # this reference holds NaN/inf
 STATUS_ARE_UNCERTIFIED = 2  # infinite horizon: the ARE solution does not stabilise the loop
 STATUS_RESULT_NONFINITE = 4  # the solve overflowed (too stiff for the dtype)
+STATUS_X0_NONFINITE = 8  # this reference's x0 holds NaN/inf
+STATUS_MODEL_NONFINITE = 16  # the system or the weights hold NaN/inf
 STATUS_MESSAGES = {
-    STATUS_INPUT_NONFINITE: "an input (reference, x0, system or weights) contains NaN or inf",
+    STATUS_REFERENCE_NONFINITE: "reference contains NaN or inf",
+    STATUS_X0_NONFINITE: "x0 contains NaN or inf",
+    STATUS_MODEL_NONFINITE: "the system or the weights contain NaN or inf",
     STATUS_ARE_UNCERTIFIED: (
         "horizon='infinite': the algebraic Riccati solution failed its certificate (the closed "
         "loop is not stable): the plant is not stabilisable or an unstable mode is not observed "
@@ -141,14 +145,17 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     def public(a):  # (N+1, k, B) -> (..., N+1, k)
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
 
-    shared_in = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
-    in_ok = _finite_rows(r) & _finite_rows(x0[None]) & shared_in
+    model_ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
+    r_ok, x0_ok = _finite_rows(r), _finite_rows(x0[None])
+    in_ok = r_ok & x0_ok & model_ok
     out_ok = _finite_rows(x) & _finite_rows(h) & jnp.all(jnp.isfinite(ric.R))
     if u is not None:
         out_ok &= _finite_rows(u)
     if J is not None:
         out_ok &= jnp.isfinite(J)
-    status = (jnp.where(in_ok, 0, STATUS_INPUT_NONFINITE)
+    status = (jnp.where(r_ok, 0, STATUS_REFERENCE_NONFINITE)
+              | jnp.where(x0_ok, 0, STATUS_X0_NONFINITE)
+              | jnp.where(model_ok, 0, STATUS_MODEL_NONFINITE)
               | jnp.where(ric.ok | ~in_ok, 0, STATUS_ARE_UNCERTIFIED)
               | jnp.where(out_ok | ~in_ok, 0, STATUS_RESULT_NONFINITE)).astype(jnp.int32)
     pick = {
@@ -225,6 +232,7 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     outputs = _check_outputs(outputs)
+    V.check_inputs(system, weights, reference, x0)
     V.check_system(system)
     reference = jnp.asarray(reference)
     w_arrays = tuple(weights) if isinstance(weights, Weights) else ()
