@@ -31,6 +31,7 @@ Residual = Callable[..., Array]
 
 _MAX_ITERS = 100  # cap on sign / doubling iterations; quadratic, typically 5-20 are used
 _NEWTON_STEPS = 2  # polishing steps on F(X) = 0 after the structured iteration
+_MAX_NEWTON = 60  # cap on the Newton-Kleinman / Hewer fallback
 
 
 def _sym(X: Array) -> Array:
@@ -109,6 +110,60 @@ def _implicit(primal: Callable[..., Array], residual: Residual) -> Callable[...,
     return solve
 
 
+# ------------------------------------------------------------------------------ certificate
+def _default_tol_for(dtype) -> float:
+    """``sqrt(eps)`` of ``dtype``: 1.5e-8 in float64, 3.5e-4 in float32."""
+    return float(np.sqrt(np.finfo(dtype).eps))
+
+
+def _residual_scale(kind: str, X: Array, A: Array, B: Array, Q: Array, R: Array) -> Array:
+    """Sum of the Frobenius norms of the terms of ``F(X)``: what ``|F|`` is relative to."""
+    nrm = jnp.linalg.norm
+    if kind == "continuous":
+        return 2 * nrm(A.T @ X) + nrm(X @ B @ jnp.linalg.solve(R, B.T @ X)) + nrm(Q)
+    AXB = A.T @ X @ B
+    return nrm(A.T @ X @ A) + nrm(X) + nrm(AXB @ jnp.linalg.solve(R + B.T @ X @ B, AXB.T)) + nrm(Q)
+
+
+def _assess(kind: str, X: Array, params: tuple[Array, ...]):
+    """Newton correction, closed-loop stability and relative residual of ``X`` in one LU.
+
+    ``J = dF/dX`` at a symmetric ``X`` is the Lyapunov operator ``P -> A_cl'P + P A_cl``
+    (continuous) or the Stein operator ``P -> A_cl' P A_cl - P`` (discrete) of the closed loop.
+    Solving ``J P = -I`` gives the Lyapunov/Stein solution, positive definite iff ``A_cl`` is
+    Hurwitz / Schur (``P >= I`` if Schur; ``P >= I / (2 |A_cl|_2)`` if Hurwitz, tested with
+    a factor-2 margin). The same LU gives the Newton correction ``dX = -J^-1 F(X)``, a
+    first-order estimate of the forward error of ``X``.
+
+    Returns:
+        ``(dX, stable, err, res)``: ``dX`` ``(n, n)``; ``stable`` bool; ``err = |dX| / |X|``;
+        ``res = |F(X)| / (sum of the norms of the terms of F)``; all Frobenius.
+    """
+    residual = care_residual if kind == "continuous" else dare_residual
+    A, B, _, R = params
+    n = X.shape[-1]
+    eye = jnp.eye(n, dtype=X.dtype)
+    F = residual(X, *params)
+    rhs = -jnp.stack([F.reshape(-1), eye.reshape(-1)], axis=1)
+    sol = jnp.linalg.solve(_jacobian(residual, X, params), rhs)
+    dX, P = sol[:, 0].reshape(n, n), _sym(sol[:, 1].reshape(n, n))
+    if kind == "continuous":
+        A_cl = A - B @ jnp.linalg.solve(R, B.T @ X)
+        floor = 0.25 / jnp.linalg.norm(A_cl)  # half of 1 / (2 |A_cl|_2) >= 1 / (2 |A_cl|_F)
+    else:
+        floor = 0.5  # P = sum_k (A_cl')^k A_cl^k >= I
+    stable = jnp.all(jnp.isfinite(P)) & (jnp.linalg.eigvalsh(P)[0] >= floor)
+    tiny = jnp.finfo(X.dtype).tiny
+    err = jnp.linalg.norm(dX) / jnp.maximum(jnp.linalg.norm(X), tiny)
+    res = jnp.linalg.norm(F) / jnp.maximum(_residual_scale(kind, X, *params), tiny)
+    return dX, stable, err, res
+
+
+def _is_certified(kind: str, X: Array, params: tuple[Array, ...], tol) -> Array:
+    _, stable, err, res = _assess(kind, X, params)
+    return jnp.all(jnp.isfinite(X)) & stable & (err <= tol) & (res <= tol)
+
+
 # ------------------------------------------------------------------------ primal iterations
 def _iterate(step: Callable, measured: Callable, state, tol: float):
     """Run ``state <- step(state)`` until ``|Δm| <= tol |m|`` (``m = measured(state)``) or the cap.
@@ -131,6 +186,12 @@ def _iterate(step: Callable, measured: Callable, state, tol: float):
     return state, k
 
 
+def _sign(Z: Array) -> Array:
+    """Matrix sign function of ``Z`` by the determinant-scaled Newton iteration."""
+    W, _ = _iterate(_sign_step, lambda Z: Z, Z, _rel_tol(Z.dtype))
+    return W
+
+
 def _sign_step(Z: Array) -> Array:
     """Scaled Newton step ``Z <- (cZ + (cZ)^-1)/2``, ``c = |det Z|^(-1/N)`` for ``Z`` ``(N, N)``."""
     _, logabsdet = jnp.linalg.slogdet(Z)
@@ -138,17 +199,70 @@ def _sign_step(Z: Array) -> Array:
     return 0.5 * (c * Z + jnp.linalg.inv(Z) / c)
 
 
-def _care_primal(A: Array, B: Array, Q: Array, R: Array) -> Array:
-    """Stabilising CARE solution from ``sign(H)``, ``H = [[A, -B R^-1 B'], [-Q, -A']]``."""
-    n = A.shape[-1]
-    H = jnp.block([[A, -B @ jnp.linalg.solve(R, B.T)], [-Q, -A.T]])
-    W, _ = _iterate(_sign_step, lambda Z: Z, H, _rel_tol(A.dtype))
-    eye = jnp.eye(n, dtype=A.dtype)
-    # range([I; X]) = null(W + I): (W + I) [I; X] = 0
+def _stable_subspace(W: Array) -> Array:
+    """``X`` with ``range([I; X]) = null(W + I)`` (the stable subspace), by least squares."""
+    n = W.shape[-1] // 2
+    eye = jnp.eye(n, dtype=W.dtype)
     lhs = jnp.concatenate([W[:n, n:], W[n:, n:] + eye])
     rhs = -jnp.concatenate([W[:n, :n] + eye, W[n:, :n]])
-    X = jnp.linalg.lstsq(lhs, rhs)[0]
-    return _newton_polish(care_residual, _sym(X), (A, B, Q, R))
+    return _sym(jnp.linalg.lstsq(lhs, rhs)[0])
+
+
+def _newton_loop(kind: str, X: Array, params: tuple[Array, ...]) -> Array:
+    """Newton (Kleinman / Hewer) on ``F(X) = 0`` until the step is below ``sqrt(eps)|X|``.
+
+    From a stabilising ``X`` each iterate is stabilising and the sequence converges to the
+    stabilising solution (monotonically from the second iterate), quadratically near it.
+    At most ``_MAX_NEWTON`` steps; stops early on a non-finite step.
+    """
+    tol = _rel_tol(X.dtype)
+
+    def cond(carry):
+        k, _, done = carry
+        return (k < _MAX_NEWTON) & ~done
+
+    def body(carry):
+        k, X, _ = carry
+        dX, _, err, _ = _assess(kind, X, params)
+        finite = jnp.all(jnp.isfinite(dX))
+        X = jnp.where(finite, _sym(X + dX), X)
+        return k + 1, X, (err <= tol) | ~finite
+
+    _, X, _ = lax.while_loop(cond, body, (0, X, jnp.asarray(False)))
+    return X
+
+
+def _pick(kind: str, params, tol, first: Array, fallbacks: Callable[[], Array]) -> Array:
+    """``first`` if certified, else the result of ``fallbacks()`` (not run when under plain jit)."""
+    ok = _is_certified(kind, first, params, tol)
+    return lax.cond(ok, lambda: first, fallbacks)
+
+
+def _newton_fallback(kind: str, candidates: list[Array], params) -> Array:
+    """Newton from the stabilising candidate with the smallest Newton correction (the first
+    candidate, unchanged, if none has a stable closed loop)."""
+    best, best_err, any_stable = candidates[0], jnp.asarray(jnp.inf, params[0].dtype), False
+    for X in candidates:
+        _, stable, err, _ = _assess(kind, X, params)
+        stable = stable & jnp.all(jnp.isfinite(X)) & jnp.isfinite(err)
+        take = stable & (err < best_err)
+        best = jnp.where(take, X, best)
+        best_err = jnp.where(take, err, best_err)
+        any_stable = any_stable | stable
+    return lax.cond(any_stable, lambda: _newton_loop(kind, best, params), lambda: best)
+
+
+def _care_primal(A: Array, B: Array, Q: Array, R: Array) -> Array:
+    """Stabilising CARE solution from ``sign(H)``, ``H = [[A, -B R^-1 B'], [-Q, -A']]``.
+
+    If the result is not certified (:func:`care_certificate`), Newton-Kleinman iterations from
+    it when its closed loop is stable.
+    """
+    params = (A, B, Q, R)
+    H = jnp.block([[A, -B @ jnp.linalg.solve(R, B.T)], [-Q, -A.T]])
+    X = _newton_polish(care_residual, _stable_subspace(_sign(H)), params)
+    tol = _default_tol_for(A.dtype)
+    return _pick("continuous", params, tol, X, lambda: _newton_fallback("continuous", [X], params))
 
 
 def _sda_step(state: tuple[Array, Array, Array]) -> tuple[Array, Array, Array]:
@@ -160,11 +274,62 @@ def _sda_step(state: tuple[Array, Array, Array]) -> tuple[Array, Array, Array]:
     return Ak @ WinvA, _sym(Gk + Ak @ WinvG @ Ak.T), _sym(Hk + Ak.T @ Hk @ WinvA)
 
 
+def _sda(A: Array, G: Array, Q: Array) -> Array:
+    """``H_k`` of the SDA from ``(A, G, Q)``, stopped when ``|A_k|_F <= sqrt(eps)``.
+
+    ``H_k - X = O(|A_k|^2)``: the stop is on ``A_k`` (which goes to zero like
+    ``rho(A_cl)^(2^k)``), not on the change of ``H_k``, which stalls for many steps when the
+    closed loop has a pole near 1 (slow plants sampled fast). Stops on the last finite state if
+    ``A_k`` overflows (no stabilising doubling limit, e.g. ``Q = 0`` with unstable ``A``).
+    """
+    tol = _rel_tol(A.dtype)
+
+    def cond(carry):
+        k, _, done = carry
+        return (k < _MAX_ITERS) & ~done
+
+    def body(carry):
+        k, old, _ = carry
+        new = _sda_step(old)
+        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(M)) for M in new]))
+        new = jax.tree.map(lambda a, b: jnp.where(finite, a, b), new, old)
+        return k + 1, new, (jnp.linalg.norm(new[0]) <= tol) | ~finite
+
+    _, (_, _, X), _ = lax.while_loop(cond, body, (0, (A, G, Q), jnp.asarray(False)))
+    return X
+
+
+def _dare_cayley_sign(A: Array, G: Array, Q: Array) -> Array:
+    """Stable deflating subspace of the symplectic pencil ``L - λM`` by the sign function of its
+    Cayley transform ``(L + M)^-1 (L - M)`` (eigenvalues ``(λ-1)/(λ+1)``: inside the unit
+    circle -> left half plane), ``L = [[A, 0], [-Q, I]]``, ``M = [[I, G], [0, A']]``.
+
+    Needs ``L + M`` invertible (no pencil eigenvalue at ``-1``, true when the stabilising
+    solution exists) but not ``A``; handles poles near ``1`` (fast sampling) like the CARE.
+    """
+    n = A.shape[-1]
+    eye, zero = jnp.eye(n, dtype=A.dtype), jnp.zeros_like(A)
+    L = jnp.block([[A, zero], [-Q, eye]])
+    M = jnp.block([[eye, G], [zero, A.T]])
+    return _stable_subspace(_sign(jnp.linalg.solve(L + M, L - M)))
+
+
 def _dare_primal(A: Array, B: Array, Q: Array, R: Array) -> Array:
-    """Stabilising DARE solution ``X = lim H_k`` of the SDA from ``(A, B R^-1 B', Q)``."""
+    """Stabilising DARE solution: SDA from ``(A, B R^-1 B', Q)`` and 2 Newton steps; if that is
+    not certified (:func:`dare_certificate`), the Cayley-transformed sign function, then
+    Newton-Hewer iterations from the better stabilising candidate.
+    """
+    params = (A, B, Q, R)
     G = _sym(B @ jnp.linalg.solve(R, B.T))
-    (_, _, X), _ = _iterate(_sda_step, lambda s: s[2], (A, G, Q), _rel_tol(A.dtype))
-    return _newton_polish(dare_residual, X, (A, B, Q, R))
+    X = _newton_polish(dare_residual, _sda(A, G, Q), params)
+    tol = _default_tol_for(A.dtype)
+
+    def fallbacks():
+        Y = _newton_polish(dare_residual, _dare_cayley_sign(A, G, Q), params)
+        fallback = lambda: _newton_fallback("discrete", [X, Y], params)  # noqa: E731
+        return _pick("discrete", params, tol, Y, fallback)
+
+    return _pick("discrete", params, tol, X, fallbacks)
 
 
 _care = _implicit(_care_primal, care_residual)
@@ -190,37 +355,53 @@ def _prepare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[Ar
     return A, B, _sym(Q), _sym(R)
 
 
-def solve_continuous_are(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> Array:
+def solve_continuous_are(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, return_info: bool = False
+) -> Array | tuple[Array, Array]:
     """Stabilising solution of ``A'X + XA - X B R^-1 B' X + Q = 0`` (sign function + Newton).
 
     Assumes, without checking (see :func:`is_stabilizable`, :func:`is_detectable`): ``Q`` PSD and
     ``R`` PD (only their symmetric parts are used), ``(A, B)`` stabilisable, and no unobservable
     mode of ``(Q, A)`` on the imaginary axis, i.e. no Hamiltonian eigenvalue on the imaginary
-    axis. Then ``A - B R^-1 B' X`` is Hurwitz. If the assumptions fail the result is silently
-    meaningless (large or NaN). Differentiable in all arguments (implicit function theorem).
+    axis. Then ``A - B R^-1 B' X`` is Hurwitz. If the assumptions fail, or the problem is too
+    ill-conditioned for the dtype, ``X`` is meaningless (large or NaN): pass
+    ``return_info=True`` (or call :func:`care_certificate`) to know, under ``jit``. A result
+    that is not certified after the sign function gets Newton-Kleinman iterations from it (when
+    its closed loop is stable). Differentiable in all arguments (implicit function theorem).
 
     Args:
         A: ``(n, n)`` state matrix.
         B: ``(n, m)`` input matrix.
         Q: ``(n, n)`` state weight.
         R: ``(m, m)`` input weight (the paper's ``P``).
+        return_info: also return ``ok = care_certificate(X, A, B, Q, R)``.
 
     Returns:
-        ``X``, ``(n, n)`` symmetric PSD, in the common floating dtype of the inputs.
+        ``X``, ``(n, n)`` symmetric PSD, in the common floating dtype of the inputs; with
+        ``return_info``, ``(X, ok)``, ``ok`` a bool ``()`` array.
     """
-    return _care(*_prepare(A, B, Q, R))
+    params = _prepare(A, B, Q, R)
+    X = _care(*params)
+    if not return_info:
+        return X
+    return X, _is_certified("continuous", lax.stop_gradient(X), params, _tol_of(None, X))
 
 
-def solve_discrete_are(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> Array:
+def solve_discrete_are(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, return_info: bool = False
+) -> Array | tuple[Array, Array]:
     """Stabilising solution of ``A'XA - X - A'XB (R + B'XB)^-1 B'XA + Q = 0`` (SDA + Newton).
 
     Assumes, without checking (see :func:`is_stabilizable`, :func:`is_detectable` with
-    ``discrete=True, boundary_only=False``): ``Q`` PSD and ``R`` PD (only their symmetric parts
-    are used), ``(A, B)`` stabilisable and ``(Q, A)`` detectable. Then ``A - B (R + B'XB)^-1 B'XA``
-    is Schur stable. Detectability is more than existence needs (no unobservable mode on the unit
-    circle), but the doubling is the Riccati recursion from ``X = 0`` over ``2^k`` steps: without
-    it, it converges to the minimal PSD solution, which is not stabilising (``Q = 0`` with
-    unstable ``A`` gives ``X = 0``). If the assumptions fail the result is silently meaningless.
+    ``discrete=True``): ``Q`` PSD and ``R`` PD (only their symmetric parts are used),
+    ``(A, B)`` stabilisable and no unobservable mode of ``(Q, A)`` on the unit circle. Then
+    ``A - B (R + B'XB)^-1 B'XA`` is Schur stable. The doubling (the Riccati recursion from
+    ``X = 0`` over ``2^k`` steps) is tried first; if its result is not certified (e.g. an
+    undetectable unstable mode, where it tends to the minimal, non-stabilising solution, or a
+    closed-loop pole too close to 1), the sign function of the Cayley-transformed symplectic
+    pencil, then Newton-Hewer iterations from the better stabilising candidate. If the
+    assumptions fail, or the problem is too ill-conditioned for the dtype, ``X`` is meaningless:
+    pass ``return_info=True`` (or call :func:`dare_certificate`) to know, under ``jit``.
     Differentiable in all arguments (implicit function theorem).
 
     Args:
@@ -228,11 +409,83 @@ def solve_discrete_are(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -
         B: ``(n, m)`` input matrix.
         Q: ``(n, n)`` state weight.
         R: ``(m, m)`` input weight.
+        return_info: also return ``ok = dare_certificate(X, A, B, Q, R)``.
 
     Returns:
-        ``X``, ``(n, n)`` symmetric PSD, in the common floating dtype of the inputs.
+        ``X``, ``(n, n)`` symmetric PSD, in the common floating dtype of the inputs; with
+        ``return_info``, ``(X, ok)``, ``ok`` a bool ``()`` array.
     """
-    return _dare(*_prepare(A, B, Q, R))
+    params = _prepare(A, B, Q, R)
+    X = _dare(*params)
+    if not return_info:
+        return X
+    return X, _is_certified("discrete", lax.stop_gradient(X), params, _tol_of(None, X))
+
+
+_CERT_DOC = """Whether ``X`` is certified as the stabilising solution of the {long}: a jnp bool.
+
+    Pure JAX (``jit``, ``vmap``, GPU; no eigenvalue routines but ``eigvalsh``), not
+    differentiable (a bool); ``X`` is not differentiated through. ``ok`` is ``True`` iff all of
+
+    - ``X`` is finite;
+    - the closed loop ``{closed}`` is {stable}, certified by ``J P = -I`` having a positive
+      definite solution ``P`` (Lyapunov/Stein), where ``J = dF/dX`` is the Jacobian used for
+      Newton and the derivatives (so a ``True`` also means ``J`` is invertible and the
+      implicit derivatives exist);
+    - the Newton correction is small, ``|J^-1 F(X)|_F <= tol |X|_F``: the linearised forward
+      error of ``X`` (it accounts for the conditioning, unlike the residual alone);
+    - the relative residual is small, ``|F(X)|_F <= tol * (sum of the Frobenius norms of the
+      terms of F)``, with ``F`` = :func:`{residual}`.
+
+    ``False`` means ``X`` must not be used (not a solution, not stabilising, NaN, or too
+    ill-conditioned to be trusted in this dtype).
+
+    Args:
+        X: ``(n, n)`` candidate solution.
+        A: ``(n, n)``. B: ``(n, m)``. Q: ``(n, n)`` (symmetric part used). R: ``(m, m)``.
+        tol: relative tolerance; default ``sqrt(eps)`` of the dtype (1.5e-8 for float64,
+            3.5e-4 for float32).
+
+    Returns:
+        ``ok``, bool array of shape ``()`` (batch with ``vmap``).
+    """
+
+
+def care_certificate(
+    X: ArrayLike, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, tol=None
+) -> Array:
+    A, B, Q, R = _prepare(A, B, Q, R)
+    X = _sym(lax.stop_gradient(jnp.asarray(X, A.dtype)))
+    return _is_certified("continuous", X, (A, B, Q, R), _tol_of(tol, X))
+
+
+def dare_certificate(
+    X: ArrayLike, A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, *, tol=None
+) -> Array:
+    A, B, Q, R = _prepare(A, B, Q, R)
+    X = _sym(lax.stop_gradient(jnp.asarray(X, A.dtype)))
+    return _is_certified("discrete", X, (A, B, Q, R), _tol_of(tol, X))
+
+
+care_certificate.__doc__ = _CERT_DOC.format(
+    long="CARE ``A'X + XA - X B R^-1 B' X + Q = 0``",
+    closed="A - B R^-1 B' X",
+    stable="Hurwitz",
+    residual="care_residual",
+)
+dare_certificate.__doc__ = _CERT_DOC.format(
+    long="DARE ``A'XA - X - A'XB (R + B'XB)^-1 B'XA + Q = 0``",
+    closed="A - B (R + B'XB)^-1 B'XA",
+    stable="Schur stable (spectral radius < 1)",
+    residual="dare_residual",
+)
+
+
+def _tol_of(tol, X: Array):
+    return _default_tol_for(X.dtype) if tol is None else tol
+
+
+
 
 
 # ------------------------------------------------------------- eager checks (NumPy, concrete)

@@ -73,7 +73,7 @@ def test_double_integrator_gains():
 
 
 def test_unobserved_unstable_modes():
-    """``Q = 0``, unstable ``A``: CARE mirrors the poles; the SDA (documented) returns ``X = 0``."""
+    """``Q = 0``, unstable ``A``: both mirror the poles (the SDA alone would give ``X = 0``)."""
     A, B, Q, R = (
         np.array([[1.0, 1.0], [0.0, 2.0]]),
         np.array([[0.0], [1.0]]),
@@ -86,7 +86,9 @@ def test_unobserved_unstable_modes():
     A = A + 0.5 * np.eye(2)  # eigenvalues 1.5, 2: off the unit circle
     assert are.is_detectable(A, Q, discrete=True)
     assert not are.is_detectable(A, Q, discrete=True, boundary_only=False)
-    np.testing.assert_array_equal(JITTED["discrete"](A, B, Q, R), 0)
+    X = np.asarray(JITTED["discrete"](A, B, Q, R))
+    assert rel_err(X, scipy.linalg.solve_discrete_are(A, B, Q, R)) < 1e-10
+    assert closed_loop_radius("discrete", A, B, R, X) < 1
 
 
 def _objective(solve, W, eps=1e-1):
