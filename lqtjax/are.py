@@ -12,9 +12,15 @@ Both are finished with Newton steps on the residual ``F(X) = 0``, whose Jacobian
 ``jax.jacfwd``, ``(n*n, n*n)``) is also the one used for the derivatives. That is cheap for the
 sizes of this library (``n`` up to ~20): ``O(n^4)`` memory and ``O(n^6)`` work per solve.
 
-The solvers do not check their inputs (they must trace under ``jit``); a caller with concrete
-arrays can use :func:`is_stabilizable` and :func:`is_detectable` (eager NumPy) to raise clear
-errors first.
+Every result is checked under ``jit`` (:func:`care_certificate`, :func:`dare_certificate`:
+closed loop stable through a Lyapunov/Stein solve with the Newton Jacobian, small Newton
+correction, small relative residual). An uncertified result gets fallbacks: Newton-Kleinman
+(CARE) or the Cayley-transformed sign function then Newton-Hewer (DARE). ``return_info=True``
+returns ``(X, ok)`` so a caller can flag failure under ``jit``/``vmap`` instead of using a bad X.
+
+The solvers do not raise on bad inputs (they must trace under ``jit``); a caller with concrete
+arrays can use :func:`is_stabilizable` and :func:`is_detectable` (eager NumPy, scale-free) to
+raise clear errors first.
 """
 
 from __future__ import annotations
