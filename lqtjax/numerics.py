@@ -30,6 +30,37 @@ def hermite_mid(y0, y1, dy0, dy1, h):
     return 0.5 * (y0 + y1) + (h / 8.0) * (dy0 - dy1)
 
 
+def balance(M: Array, sweeps: int = 12) -> Array:
+    """Diagonal scaling ``d`` (powers of 2) with ``diag(d)^-1 M diag(d)`` balanced (Parlett-Reinsch).
+
+    Rows and columns of the scaled matrix get comparable norms; scaling by powers of 2 is exact,
+    so ``expm(M) = diag(d) expm(diag(d)^-1 M diag(d)) diag(d)^-1`` loses nothing. The
+    Hamiltonians of tracking problems with large weight ratios (q/p = 1e12) have entries 12
+    decades apart but eigenvalues near (q/p)^(1/4); unbalanced, their exponential overflows.
+
+    Returns:
+        ``(d,)`` scaling, without gradient (the result of a similarity does not depend on it).
+    """
+    M = jax.lax.stop_gradient(M)
+    A = jnp.abs(M) * (1.0 - jnp.eye(M.shape[0], dtype=M.dtype))
+    tiny = jnp.finfo(M.dtype).tiny
+
+    def sweep(_, d):
+        S = A * d[None, :] / d[:, None]
+        c, r = S.sum(axis=0), S.sum(axis=1)  # column and row norms (1-norm)
+        ok = (c > tiny) & (r > tiny)
+        f = jnp.exp2(jnp.round(0.5 * jnp.log2(jnp.where(ok, r / jnp.where(ok, c, 1.0), 1.0))))
+        return d * f
+
+    return jax.lax.fori_loop(0, sweeps, sweep, jnp.ones(M.shape[0], M.dtype))
+
+
+def expm_balanced(M: Array) -> Array:
+    """``expm(M)`` after a power-of-2 diagonal balancing (:func:`balance`)."""
+    d = balance(M)
+    return d[:, None] * expm(M * d[None, :] / d[:, None]) / d[None, :]
+
+
 def ramp_generator(M: Array, E: Array, dt: float) -> Array:
     """``dt`` times the generator of ``w = [z; r(t); Δr]`` for ``z' = M z + E r(t)``.
 
@@ -61,7 +92,7 @@ def ramp_step(M: Array, E: Array, dt: float) -> tuple[Array, Array]:
         ``(Phi (d, d), Gam (d, 2p))``.
     """
     d, p = E.shape
-    X = expm(ramp_generator(M, E, dt))
+    X = expm_balanced(ramp_generator(M, E, dt))
     Phi, Xr, Xd = X[:d, :d], X[:d, d:d + p], X[:d, d + p:]
     return Phi, jnp.concatenate([Xr - Xd, Xd], axis=1)  # r_k Xr + (r_{k+1} - r_k) Xd
 
@@ -80,7 +111,7 @@ def gramian(F: Array, M: Array) -> Array:
     scale = jnp.where(scale > 0, scale, 1.0)
     block = jnp.zeros((2 * d, 2 * d), F.dtype)
     block = block.at[:d, :d].set(-F.T).at[:d, d:].set(M / scale).at[d:, d:].set(F)
-    X = expm(block)
+    X = expm_balanced(block)
     W = X[d:, d:].T @ X[:d, d:]
     return (0.5 * scale) * (W + W.T)
 

@@ -24,7 +24,7 @@ class RiccatiSolution(NamedTuple):
     Attributes:
         R: ``(N+1, n, n)`` Riccati matrix (15) (discrete: of the difference equation).
         ok: ``()`` bool, False if an infinite-horizon ARE solution failed its certificate
-            (closed loop not stable) or R is not finite.
+            (closed loop not stable, see :mod:`lqtjax.are`); True for a finite horizon.
     """
 
     R: Array
@@ -51,4 +51,4 @@ def riccati_pass(scheme, model, strategy, n_steps: int, horizon: str) -> Riccati
     else:
         X, ok = scheme.infinite(model)
         R = jnp.broadcast_to(X, (n_steps + 1, *X.shape))
-    return RiccatiSolution(R, ok & jnp.all(jnp.isfinite(R[0])))
+    return RiccatiSolution(R, ok)

@@ -124,7 +124,7 @@ class Continuous:
         H = jnp.block([[A, B @ F], [-D.T @ W.Q @ D, -A.T]])  # Hamiltonian of (15)-(19)
         E = jnp.concatenate([jnp.zeros((n, p), A.dtype), D.T @ W.Q])
         Phi, Gam = ramp_step(H, E, dt)  # z_{k+1} = Phi z_k + Gam rr_k, z = [x; λ]
-        P11, P12, P21, P22 = Phi[:n, :n], Phi[:n, n:], Phi[n:, :n], Phi[n:, n:]
+        P12, P21, P22 = Phi[:n, n:], Phi[n:, :n], Phi[n:, n:]
         P22i = jnp.linalg.inv(P22)
         C = _sym(-P12 @ P22i)
         J = _sym(-P22i @ P21)
@@ -140,11 +140,11 @@ class Continuous:
         return Model(system, W, element, _ContinuousAux(F, Lw))
 
     def infinite(self, model: Model) -> tuple[Array, Array]:
-        """Stabilising CARE solution of (15) and its certificate (see :mod:`lqtjax.are`)."""
+        """Stabilising CARE solution of (15) and its certificate (:func:`are.care_certificate`)."""
         A, B, D = model.system
         W = model.weights
-        X = _sym(are.solve_continuous_are(A, B, D.T @ W.Q @ D, W.P))
-        return X, _certify_continuous(A + B @ (model.aux.F @ X))
+        X, ok = are.solve_continuous_are(A, B, D.T @ W.Q @ D, W.P, return_info=True)
+        return _sym(X), ok
 
     def steady_adjoint(self, model: Model, X: Array, r: Array) -> Array:
         """Steady state of (17) under ``X`` for the reference held at ``r (p, B)``: ``(n, B)``."""
@@ -198,11 +198,10 @@ class Discrete:
         return Model(system, W, element, _DiscreteAux(jnp.asarray(dt, A.dtype), Ad, Bd, Pd, AdmI))
 
     def infinite(self, model: Model) -> tuple[Array, Array]:
-        """Stabilising DARE solution of the sampled problem and its certificate."""
+        """Stabilising DARE solution and its certificate (:func:`are.dare_certificate`)."""
         aux, el = model.aux, model.element
-        X = _sym(are.solve_discrete_are(aux.Ad, aux.Bd, el.J, aux.Pd))
-        Acl = aux.Ad + aux.Bd @ self._gains1(aux, X)[0]
-        return X, _certify_discrete(Acl)
+        X, ok = are.solve_discrete_are(aux.Ad, aux.Bd, el.J, aux.Pd, return_info=True)
+        return _sym(X), ok
 
     def steady_adjoint(self, model: Model, X: Array, r: Array) -> Array:
         """Steady state of ``h = Acl' h - dt D'Q r`` for the reference held at ``r (p, B)``."""
@@ -213,13 +212,6 @@ class Discrete:
         # I - Acl = (I + C X)^-1 (C X - (Ad - I)), Acl = (I + C X)^-1 Ad
         ImAcl = jnp.linalg.solve(jnp.eye(n, dtype=C.dtype) + C @ X, C @ X - aux.AdmI)
         return jnp.linalg.solve(ImAcl.T, -el.Eta[:, :p] @ r)
-
-    @staticmethod
-    def _gains1(aux, R):
-        BR = aux.Bd.T @ R
-        GF = -jnp.linalg.solve(aux.Pd + BR @ aux.Bd, jnp.concatenate([BR @ aux.Ad, aux.Bd.T], 1))
-        n = aux.Ad.shape[0]
-        return GF[:, :n], GF[:, n:]
 
     def gains(self, model: Model, R: Array) -> Gains:
         """``G_k = -(Pd + Bd' R_{k+1} Bd)^-1 Bd' R_{k+1} Ad``, ``F_k = -(...)^-1 Bd'``.
@@ -253,30 +245,6 @@ class Discrete:
 def _terminal_cost(model: Model, x: Array, r: Array) -> Array:
     e_N = r[-1] - mv(model.system.D, x[-1][None])[0]
     return 0.5 * quad(model.weights.S, e_N)
-
-
-def _certify_discrete(Acl: Array, squarings: int = 60) -> Array:
-    """Whether ``rho(Acl) < 1``, by repeated normalised squaring (jit-safe on any backend).
-
-    ``log ||Acl^(2^K)|| / 2^K`` tends to ``log rho``; after K = 60 squarings a closed loop that
-    is stable by any margin a solver can resolve reads negative.
-    """
-    norm = jnp.linalg.norm(Acl)
-    M, logn = Acl / norm, jnp.log(norm)
-    for _ in range(squarings):
-        M = M @ M
-        c = jnp.linalg.norm(M)
-        M, logn = M / jnp.where(c > 0, c, 1.0), 2.0 * logn + jnp.log(c)
-        logn = jnp.maximum(logn, -1e30)  # a nilpotent closed loop: log 0 = -inf is fine
-    return jnp.isfinite(norm) & (logn < 0.0)
-
-
-def _certify_continuous(Acl: Array) -> Array:
-    """Whether ``Acl`` is Hurwitz: its Cayley transform ``(I + c Acl)(I - c Acl)^-1`` is Schur."""
-    n = Acl.shape[0]
-    eye = jnp.eye(n, dtype=Acl.dtype)
-    c = 1.0 / jnp.maximum(jnp.linalg.norm(Acl), jnp.finfo(Acl.dtype).tiny)
-    return _certify_discrete(jnp.linalg.solve((eye - c * Acl).T, (eye + c * Acl).T).T)
 
 
 SCHEMES = {"continuous": Continuous(), "discrete": Discrete()}
