@@ -1,10 +1,28 @@
-"""Benchmark of ``lqt.solve``: batch 1/64/1024, N = 4000, dof 2 and 6, float32/64, both methods.
+"""CPU benchmark of ``lqt.solve`` against its memory floor and against peer solvers.
 
-Prints a table and writes JSON: compile time, run time, time per reference, and the time per
-reference of a plain SciPy ``solve_ivp`` solve of the same problem (measured in the same run on a
-few references) as the baseline ratio. Usage::
+Cases (N = 4000, dt = 1e-3, q = 1e4 on position, p = 1, double integrator per axis, random
+waypoint references, x0 at rest on r_0), each for ``method`` continuous and discrete and
+``strategy`` sequential and parallel:
+
+- B = 1, float64, 2 DOF; B = 1024, float32, 2 and 6 DOF (all outputs);
+- the fixed cost of a direct call: ``lqt.solve`` direct vs inside the caller's ``jax.jit``,
+  B = 1, float64, 2 DOF, ``outputs=("u",)`` (target: direct within 1.2x of jit);
+- peers, each optional (skipped with a note when not importable), float64, 2 DOF: lqrax and
+  trajax (``vmap`` over a batch), Drake (B = 1), SciPy ``solve_ivp`` (a few references); per
+  reference time and ``max |u_peer - u_lqtjax| / max |u_lqtjax|`` on the same problem
+  (``experiments/peers.py`` says how each peer is given it).
+
+For every case: compile time (first call less the median), run time (median of repeats after
+compilation), and the *memory floor*: the time of a jitted kernel, measured in the same process,
+that reads r ``(B, N+1, p)`` and writes arrays of the shapes of x, u, y, h with cheap
+elementwise ops (a lower bound of any solve that returns them), its bytes/s, and run / floor.
+
+Usage::
 
     python experiments/bench_solve.py [--out results/bench_solve.json] [--quick]
+        [--peers lqrax,trajax,drake,scipy | none] [--peer-batch 64] [--scipy-refs 2]
+
+``--quick``: N = 400, B = 16 for the large batch, 2 repeats, small peer batches (for testing).
 """
 
 from __future__ import annotations
@@ -23,91 +41,298 @@ jax.config.update("jax_enable_x64", True)  # float32 runs pass float32 inputs ex
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import scipy_lqt  # noqa: E402
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
+import peers  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
-from lqtjax.cli import save_json  # noqa: E402
+
+try:
+    from lqtjax.io import save_json
+except ImportError:  # older checkouts
+    from lqtjax.cli import save_json
 
 DT, N, Q, P = 1e-3, 4000, 1e4, 1.0
+N_WAYPOINTS, SPEED, EXTENT = 6, 1.0, 0.5
+ALL_OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
+METHODS = ("continuous", "discrete")
+STRATEGIES = ("sequential", "parallel")
 
 
-def references(batch, dof, dtype, seed=0):
-    key = jax.random.PRNGKey(seed)
-    r = lqt.references.random_waypoint_paths(key, batch, 6, dof, DT, N, speed=1.0, extent=0.5)
-    return r.astype(dtype)
+# ----------------------------------------------------------------------------- helpers
 
 
-def time_solve(batch, dof, dtype, method, repeats):
+def problem(batch, dof, dtype, n_steps=N, seed=0):
+    """``(system, weights, reference (B, N+1, dof), x0 (B, 2 dof))`` of the benchmark."""
     system = lqt.systems.double_integrator(dof, dtype=dtype)
     weights = lqt.Weights(Q=jnp.asarray(Q, dtype), P=jnp.asarray(P, dtype))
-    ref = references(batch, dof, dtype)
-    x0 = lqt.rest_state(system, ref[:, 0])
+    key = jax.random.PRNGKey(seed)
+    ref = lqt.references.random_waypoint_paths(key, batch, N_WAYPOINTS, dof, DT, n_steps,
+                                               speed=SPEED, extent=EXTENT).astype(dtype)
+    return system, weights, ref, lqt.rest_state(system, ref[:, 0]).astype(dtype)
+
+
+def timed(fn, repeats):
+    """``(first_s, median_s, out)``: the first call (compiles) and the median of ``repeats``."""
     start = time.perf_counter()
-    jax.block_until_ready(lqt.solve(system, weights, ref, DT, x0, method=method))
+    out = jax.block_until_ready(fn())
     first = time.perf_counter() - start
     runs = []
     for _ in range(repeats):
+        out = None  # free the last result first (the large GPU cases)
         start = time.perf_counter()
-        sol = jax.block_until_ready(lqt.solve(system, weights, ref, DT, x0, method=method))
+        out = jax.block_until_ready(fn())
         runs.append(time.perf_counter() - start)
-    run = statistics.median(runs)
-    return {"compile_s": max(first - run, 0.0), "run_s": run, "per_ref_us": 1e6 * run / batch,
-            "sol": sol, "ref": ref, "x0": x0}
+    return first, statistics.median(runs), out
 
 
-def scipy_baseline(dof, n_refs):
-    system = lqt.systems.double_integrator(dof, dtype=jnp.float64)
-    ref = np.asarray(references(n_refs, dof, jnp.float64))
-    x0 = np.asarray(lqt.rest_state(system, ref[:, 0]))
-    Qm, Pm, Sm = Q * np.eye(dof), P * np.eye(dof), np.zeros((dof, dof))
-    start = time.perf_counter()
-    us = [scipy_lqt.solve_one(*system, Qm, Pm, Sm, ref[i], DT, x0[i])[2] for i in range(n_refs)]
-    per_ref = (time.perf_counter() - start) / n_refs
-    return per_ref, ref, x0, np.stack(us)
+def floor_kernel(n, m):
+    """Jitted ``r (B, N+1, p) -> (x, u, y, h)`` of shapes ``(B, N+1, n | m | p | n)``.
+
+    Each output is a different cheap elementwise function of r (tiled along the last axis to
+    the width), so that XLA must read r once and write every output in full.
+    """
+
+    def widen(a, k):
+        p = a.shape[-1]
+        reps = -(-k // p)
+        return jnp.tile(a, (1, 1, reps))[..., :k]
+
+    def kernel(r):
+        return (widen(2.0 * r + 1.0, n), widen(3.0 * r - 1.0, m), r + 0.5, widen(1.0 - r, n))
+
+    return jax.jit(kernel)
+
+
+def measure_floor(ref, n, m, repeats, cache=None):
+    """The memory floor for ``ref`` and state/input sizes ``n``, ``m`` (cached by shape)."""
+    key = (ref.shape, ref.dtype.name, n, m)
+    if cache is not None and key in cache:
+        return cache[key]
+    kernel = floor_kernel(n, m)
+    _, run, _ = timed(lambda: kernel(ref), max(repeats, 3))
+    B, K, p = ref.shape
+    nbytes = ref.dtype.itemsize * B * K * (p + n + m + p + n)
+    out = {"floor_s": run, "floor_bytes": nbytes, "floor_GBps": nbytes / run / 1e9}
+    if cache is not None:
+        cache[key] = out
+    return out
+
+
+def solve_call(system, weights, ref, x0, call="direct", *, dt=DT, **kw):
+    """A thunk that runs ``lqt.solve`` directly or inside the caller's ``jax.jit``."""
+    if call == "direct":
+        return lambda: lqt.solve(system, weights, ref, dt, x0, **kw)
+    jitted = jax.jit(lambda s, w, r, x: lqt.solve(s, w, r, dt, x, **kw))
+    return lambda: jitted(system, weights, ref, x0)
+
+
+def bench_case(case, batch, dof, dtype, method, strategy, repeats, floors, *, n_steps=N,
+               call="direct", outputs=ALL_OUTPUTS, dt=DT):
+    """One benchmark row (and the solution)."""
+    system, weights, ref, x0 = problem(batch, dof, dtype, n_steps)
+    fn = solve_call(system, weights, ref, x0, call, dt=dt, method=method, strategy=strategy,
+                    outputs=outputs)
+    first, run, sol = timed(fn, repeats)
+    floor = measure_floor(ref, system.n_states, system.n_inputs, repeats, floors)
+    row = {"case": case, "batch": batch, "N": n_steps, "dof": dof,
+           "dtype": jnp.dtype(dtype).name, "method": method, "strategy": strategy, "call": call,
+           "outputs": list(outputs), "compile_s": max(first - run, 0.0), "run_s": run,
+           "per_ref_us": 1e6 * run / batch, **floor, "ratio_to_floor": run / floor["floor_s"],
+           "repeats": repeats}
+    return row, sol
+
+
+HEADER = (f"{'case':10s} {'B':>6s} {'N':>6s} {'dof':>3s} {'dtype':7s} {'method':10s} "
+          f"{'strategy':10s} {'call':6s} {'compile s':>9s} {'run ms':>10s} {'us/ref':>10s} "
+          f"{'floor ms':>9s} {'GB/s':>6s} {'x floor':>8s}")
+
+
+def format_row(r):
+    return (f"{r['case']:10s} {r['batch']:6d} {r['N']:6d} {r['dof']:3d} {r['dtype']:7s} "
+            f"{r['method']:10s} {r['strategy']:10s} {r['call']:6s} {r['compile_s']:9.2f} "
+            f"{1e3 * r['run_s']:10.3f} {r['per_ref_us']:10.1f} {1e3 * r['floor_s']:9.3f} "
+            f"{r['floor_GBps']:6.1f} {r['ratio_to_floor']:8.1f}")
+
+
+def machine_info():
+    dev = jax.devices()[0]
+    return {"platform": platform.platform(), "cpus": os.cpu_count(), "device": str(dev),
+            "device_kind": dev.device_kind, "backend": jax.default_backend(),
+            "jax": jax.__version__, "python": platform.python_version()}
+
+
+# ----------------------------------------------------------------------------- sections
+
+
+def fixed_cost(n_steps, repeats, floors):
+    """Direct ``lqt.solve`` vs the same call inside the caller's ``jax.jit`` at B = 1 (u only).
+
+    The two are timed interleaved (direct, jit, direct, ...) so that drifting load on a shared
+    machine hits both alike; the ratio is of the medians. At N = 10 the solve is nearly free, so
+    the difference there is the fixed cost of the direct call alone (validation, host checks, the
+    status read-back).
+    """
+    rows, summary = [], []
+    for method in METHODS:
+        for n in (n_steps, 10):
+            system, weights, ref, x0 = problem(1, 2, jnp.float64, n)
+            fns = {call: solve_call(system, weights, ref, x0, call, method=method,
+                                    strategy="sequential", outputs=("u",))
+                   for call in ("jit", "direct")}
+            first, runs = {}, {call: [] for call in fns}
+            for call, fn in fns.items():
+                start = time.perf_counter()
+                jax.block_until_ready(fn())
+                first[call] = time.perf_counter() - start
+            for _ in range(repeats):
+                for call, fn in fns.items():
+                    start = time.perf_counter()
+                    jax.block_until_ready(fn())
+                    runs[call].append(time.perf_counter() - start)
+            med = {call: statistics.median(t) for call, t in runs.items()}
+            if n == n_steps:
+                floor = measure_floor(ref, system.n_states, system.n_inputs, repeats, floors)
+                for call in fns:
+                    row = {"case": "fixed", "batch": 1, "N": n, "dof": 2, "dtype": "float64",
+                           "method": method, "strategy": "sequential", "call": call,
+                           "outputs": ["u"], "compile_s": max(first[call] - med[call], 0.0),
+                           "run_s": med[call], "per_ref_us": 1e6 * med[call], **floor,
+                           "ratio_to_floor": med[call] / floor["floor_s"], "repeats": repeats,
+                           "min_s": min(runs[call])}
+                    rows.append(row)
+                    print(format_row(row), flush=True)
+            summary.append({"method": method, "N": n, "direct_s": med["direct"],
+                            "jit_s": med["jit"], "direct_min_s": min(runs["direct"]),
+                            "jit_min_s": min(runs["jit"]), "ratio": med["direct"] / med["jit"],
+                            "fixed_cost_us": 1e6 * (med["direct"] - med["jit"]),
+                            "target_ratio": 1.2,
+                            "meets_target": med["direct"] <= 1.2 * med["jit"]})
+    return rows, summary
+
+
+def peer_section(names, n_steps, repeats, peer_batch, scipy_refs):
+    """Each available peer on the benchmark problem (float64, 2 DOF); lqtjax on the same."""
+    dof = 2
+    system, weights, ref, x0 = problem(peer_batch, dof, jnp.float64, n_steps, seed=1)
+    prob = peers.Problem(*(np.asarray(a) for a in system), q=Q, p=P, dt=DT,
+                         ref=np.asarray(ref), x0=np.asarray(x0))
+    lq = {}  # (method, batch) -> (per_ref_s, Solution)
+    for method in METHODS:
+        for b in sorted({1, peer_batch}):
+            fn = solve_call(system, weights, ref[:b], x0[:b], method=method,
+                            strategy="sequential")
+            _, run, sol = timed(fn, repeats)
+            lq[method, b] = (run / b, sol)
+    rows = []
+    for name in names:
+        row = {"peer": name, "version": peers.version(name), "problem": peers.PROBLEM[name]}
+        ok, why = peers.importable(name)
+        if not ok:
+            row["skipped"] = why
+            print(f"peer {name}: skipped ({why})", flush=True)
+            rows.append(row)
+            continue
+        method = peers.PROBLEM[name]
+        try:
+            if name == "lqrax":
+                res = peers.run_lqrax(prob, repeats)
+            elif name == "trajax":
+                res = peers.run_trajax(prob, repeats)
+            elif name == "drake":
+                res = peers.run_drake(prob.take(1), repeats, np.asarray(lq[method, 1][1].x[0]))
+            else:
+                res = peers.run_scipy(prob.take(scipy_refs))
+        except Exception as err:  # a peer's failure is a result, not the end of the run
+            row["failed"] = f"{type(err).__name__}: {err}"
+            print(f"peer {name}: failed ({row['failed']})", flush=True)
+            rows.append(row)
+            continue
+        b = res["batch"]
+        # time: lqtjax on the same batch (vmap peers) or one reference per call (Drake, SciPy);
+        # accuracy: lqtjax's u of the same references (a prefix of the peer batch)
+        lq_b = peer_batch if b == peer_batch else 1
+        lq_per_ref = lq[method, lq_b][0]
+        u_lq = np.asarray(lq[method, peer_batch][1].u)[:b]
+        row.update({
+            "batch": b, "N": n_steps, "dtype": "float64", "per_ref_s": res["run_s"] / b,
+            "compile_s": res["compile_s"], "lqtjax_batch": lq_b,
+            "lqtjax_per_ref_s": lq_per_ref,
+            "slowdown_vs_lqtjax": res["run_s"] / b / lq_per_ref,
+            "rel_u_err": peers.rel_u_error(res["u"], u_lq),
+        })
+        if "u_refined" in res:
+            k = res["u_refined"].shape[0]
+            row[f"rel_u_err_dt_over_{res['refine']}"] = peers.rel_u_error(res["u_refined"],
+                                                                          u_lq[:k])
+        if "G" in res:
+            G = np.asarray(lq[method, 1][1].G)
+            row["rel_G_err"] = float(np.abs(res["G"] - G).max() / np.abs(G).max())
+            row["gains_only_per_ref_s"] = res["gains_only_s"]
+        extra = "".join(f"  {k} {row[k]:.2e}" for k in row
+                        if k.startswith("rel_") and k != "rel_u_err")
+        print(f"peer {name:7s} {row['version']!s:8s} ({method:10s}) B={b:4d} "
+              f"{1e6 * row['per_ref_s']:12.1f} us/ref  (lqtjax {1e6 * lq_per_ref:9.1f}, "
+              f"x{row['slowdown_vs_lqtjax']:8.1f})  rel u err {row['rel_u_err']:.2e}{extra}",
+              flush=True)
+        rows.append(row)
+    return rows
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="results/bench_solve.json")
-    parser.add_argument("--quick", action="store_true", help="batch 1 and 64 only, 2 repeats")
-    parser.add_argument("--scipy-refs", type=int, default=2)
+    parser.add_argument("--quick", action="store_true",
+                        help="N = 400, large batch 16, 2 repeats, small peer batches")
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--peers", default=",".join(peers.PEERS),
+                        help="comma-separated subset of " + ",".join(peers.PEERS) + ", or none")
+    parser.add_argument("--peer-batch", type=int, default=None, help="lqrax/trajax batch")
+    parser.add_argument("--scipy-refs", type=int, default=None)
     args = parser.parse_args(argv)
-    batches = (1, 64) if args.quick else (1, 64, 1024)
-    repeats = 2 if args.quick else 5
-    rows, accuracy = [], {}
-    baseline = {}
-    for dof in (2, 6):
-        per_ref, ref, x0, u_ref = scipy_baseline(dof, args.scipy_refs)
-        baseline[dof] = per_ref
-        system = lqt.systems.double_integrator(dof, dtype=jnp.float64)
-        sol = lqt.solve(system, lqt.Weights(Q, P), jnp.asarray(ref), DT, jnp.asarray(x0))
-        accuracy[dof] = float(np.abs(np.asarray(sol.u) - u_ref).max() / np.abs(u_ref).max())
-        for dtype in (jnp.float32, jnp.float64):
-            for method in ("continuous", "discrete"):
-                for batch in batches:
-                    res = time_solve(batch, dof, dtype, method, repeats)
-                    rows.append({
-                        "batch": batch, "N": N, "dof": dof, "dtype": jnp.dtype(dtype).name,
-                        "method": method, "compile_s": res["compile_s"], "run_s": res["run_s"],
-                        "per_ref_us": res["per_ref_us"],
-                        "speedup_vs_scipy": per_ref * 1e6 / res["per_ref_us"],
-                    })
-                    r = rows[-1]
-                    print(f"B={batch:5d} dof={dof} {r['dtype']:8s} {method:10s} "
-                          f"compile {r['compile_s']:6.2f} s  run {1e3 * r['run_s']:9.2f} ms  "
-                          f"{r['per_ref_us']:10.1f} us/ref  x{r['speedup_vs_scipy']:9.0f} vs "
-                          "scipy", flush=True)
+    n_steps = 400 if args.quick else N
+    big = 16 if args.quick else 1024
+    repeats = args.repeats or (2 if args.quick else 5)
+    fixed_repeats = 10 if args.quick else 30
+    peer_batch = args.peer_batch or (4 if args.quick else 64)
+    scipy_refs = min(args.scipy_refs or (1 if args.quick else 2), peer_batch)
+    names = [] if args.peers == "none" else [s for s in args.peers.split(",") if s]
+    bad = [s for s in names if s not in peers.PEERS]
+    if bad:
+        parser.error(f"unknown peers {bad}; choose from {peers.PEERS}")
+
+    print(machine_info(), flush=True)
+    print(HEADER, flush=True)
+    floors, rows = {}, []
+    cases = [("B1", 1, 2, jnp.float64), (f"B{big}", big, 2, jnp.float32),
+             (f"B{big}", big, 6, jnp.float32)]
+    for case, batch, dof, dtype in cases:
+        for method in METHODS:
+            for strategy in STRATEGIES:
+                row, _ = bench_case(case, batch, dof, dtype, method, strategy, repeats, floors,
+                                    n_steps=n_steps)
+                rows.append(row)
+                print(format_row(row), flush=True)
+    fixed_rows, fixed_summary = fixed_cost(n_steps, fixed_repeats, floors)
+    rows += fixed_rows
+    for s in fixed_summary:
+        print(f"fixed cost ({s['method']}, N={s['N']}): direct {1e3 * s['direct_s']:.3f} ms, "
+              f"jit {1e3 * s['jit_s']:.3f} ms (medians), difference "
+              f"{s['fixed_cost_us']:.0f} us, ratio {s['ratio']:.2f} (target <= 1.2: "
+              f"{'met' if s['meets_target'] else 'MISSED'})", flush=True)
+    peer_rows = peer_section(names, n_steps, repeats, peer_batch, scipy_refs)
+
     report = {
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                    "device": str(jax.devices()[0]), "jax": jax.__version__},
-        "dt": DT, "N": N, "q": Q, "p": P,
-        "scipy_solve_ivp_per_ref_s": {str(k): v for k, v in baseline.items()},
-        "scipy_rel_u_difference_float64_continuous": {str(k): v for k, v in accuracy.items()},
-        "rows": rows,
+        "machine": machine_info(), "quick": args.quick,
+        "problem": {"dt": DT, "N": n_steps, "q": Q, "p": P, "waypoints": N_WAYPOINTS,
+                    "speed": SPEED, "extent": EXTENT, "x0": "rest on r_0", "S": 0},
+        "floor": "jitted r (B,N+1,p) -> x,u,y,h-shaped arrays by elementwise ops; bytes = "
+                 "read r + write x,u,y,h",
+        "rows": rows, "fixed_cost": fixed_summary, "peers": peer_rows,
     }
+    print("\n" + HEADER)
+    for r in rows:
+        print(format_row(r))
     out = save_json(Path(args.out), report)
-    print(f"scipy solve_ivp: {baseline} s per reference; relative u difference {accuracy}")
     print(f"wrote {out}")
 
 

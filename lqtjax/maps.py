@@ -38,19 +38,22 @@ class StepMaps(NamedTuple):
 def step_maps(element, R_next: Array) -> StepMaps:
     """Build the ``StepMaps`` from the element and ``R_{k+1}``, ``(K, n, n)``.
 
-    ``W^-1 = I - Lc (I + Lc' R Lc)^-1 Lc' R`` (a symmetric solve, ``>= I``).
+    ``W^-1 = I - Lc S^-1 Lc' R`` and ``W^-1 C = Lc S^-1 Lc'`` with ``S = I + Lc' R Lc``
+    (a symmetric solve, ``S >= I``).
     """
     A, Lc = element.A, element.Lc
     q = Lc.shape[1]
     RL = R_next @ Lc  # (K, n, q)
     S = jnp.eye(q, dtype=Lc.dtype) + Lc.T @ RL
-    T = jnp.linalg.solve(S, jnp.swapaxes(RL, -1, -2))  # (K, q, n) = S^-1 Lc' R
+    TU = jnp.linalg.solve(S, jnp.concatenate(
+        [jnp.swapaxes(RL, -1, -2), jnp.broadcast_to(Lc.T, RL.shape[:-2] + Lc.T.shape)], -1))
+    T, U = TU[..., :A.shape[0]], TU[..., A.shape[0]:]  # S^-1 Lc' R and S^-1 Lc'
 
     def w_inv(M):  # W^-1 M for a constant M
         return M - Lc @ (T @ M)
 
     Phi = w_inv(A)
-    fwd_h = -w_inv(Lc @ Lc.T)
+    fwd_h = -Lc @ U  # W^-1 C = Lc S^-1 Lc': no cancellation when R is huge
     fwd_r = w_inv(element.Bb)
     adj_r = jnp.swapaxes(Phi, -1, -2) @ (R_next @ element.Bb) - element.Eta
     return StepMaps(Phi, adj_r, fwd_h, fwd_r)

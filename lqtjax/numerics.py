@@ -31,7 +31,7 @@ def hermite_mid(y0, y1, dy0, dy1, h):
 
 
 def balance(M: Array, sweeps: int = 12) -> Array:
-    """Diagonal scaling ``d`` (powers of 2) with ``diag(d)^-1 M diag(d)`` balanced (Parlett-Reinsch).
+    """Power-of-2 diagonal ``d`` with ``diag(d)^-1 M diag(d)`` balanced (Parlett-Reinsch).
 
     Rows and columns of the scaled matrix get comparable norms; scaling by powers of 2 is exact,
     so ``expm(M) = diag(d) expm(diag(d)^-1 M diag(d)) diag(d)^-1`` loses nothing. The
@@ -117,31 +117,35 @@ def gramian(F: Array, M: Array) -> Array:
 
 
 def psd_factor(W: Array) -> Array:
-    """A lower-triangular ``L`` with ``L L' = W`` for a symmetric PSD ``W (d, d)``.
+    """A factor ``L`` with ``L L' = W`` for a symmetric PSD ``W (d, d)``.
 
-    Cholesky without pivoting that tolerates semidefinite ``W``: a pivot that rounding leaves
-    at or below ``d eps W_jj`` (its own diagonal's rounding level) gives a zero column (the
-    direction carries no weight beyond rounding).
-    Unlike an eigendecomposition it has finite derivatives at repeated eigenvalues, so
-    ``jax.grad`` through a solve stays finite. Derivatives at a zeroed pivot are zero.
+    Pivoted outer-product Cholesky of the Jacobi-scaled matrix ``C = s W s``,
+    ``s = diag(W)^-1/2`` (scale-invariant: the weights of positions and velocities may be
+    decades apart): each step takes the largest remaining scaled pivot, and stops contributing
+    once that pivot is at rounding level (``d eps``), so a semidefinite ``W`` is fine. Unlike an
+    eigendecomposition it has finite derivatives at repeated eigenvalues, so ``jax.grad``
+    through a solve stays finite (the pivot order carries no derivative).
 
     Returns:
-        ``(d, d)``.
+        ``(d, d)`` (columns in pivot order, not triangular).
     """
-    d = W.shape[0]
     W = jnp.asarray(W)
+    d = W.shape[0]
     W = 0.5 * (W + W.T)
-    floor = d * jnp.finfo(W.dtype).eps * jnp.abs(jnp.diagonal(W))  # rounding of each pivot
-    idx = jnp.arange(d)
+    diag = jnp.diagonal(W)
+    pos = diag > jnp.finfo(W.dtype).tiny
+    s = jnp.where(pos, 1.0 / jnp.sqrt(jnp.where(pos, diag, 1.0)), 0.0)
+    C = s[:, None] * W * s[None, :]
+    floor = d * jnp.finfo(W.dtype).eps
 
-    def column(j, L):
-        row = L[j]  # (d,) entries of row j in columns < j (zeros beyond)
-        piv = W[j, j] - jnp.sum(row * row)
-        good = (piv > floor[j]) & (piv > jnp.finfo(W.dtype).tiny)
-        ljj = jnp.sqrt(jnp.where(good, piv, 1.0))
-        col = (W[:, j] - L @ row) / ljj
-        col = jnp.where(good & (idx > j), col, 0.0)
-        col = col.at[j].set(jnp.where(good, ljj, 0.0))
-        return L.at[:, j].set(col)
+    def step(j, carry):
+        Cr, L = carry
+        res = jnp.diagonal(Cr)
+        i = jnp.argmax(jax.lax.stop_gradient(res))
+        piv = Cr[i, i]
+        good = piv > floor
+        col = jnp.where(good, Cr[:, i] / jnp.sqrt(jnp.where(good, piv, 1.0)), 0.0)
+        return Cr - col[:, None] * col[None, :], L.at[:, j].set(col)
 
-    return jax.lax.fori_loop(0, d, column, jnp.zeros_like(W))
+    _, L = jax.lax.fori_loop(0, d, step, (C, jnp.zeros_like(W)))
+    return jnp.where(pos, 1.0 / jnp.where(pos, s, 1.0), 0.0)[:, None] * L

@@ -83,15 +83,21 @@ class Model(NamedTuple):
 
 
 class Gains(NamedTuple):
-    """The control law ``u_k = G[k] x_k + F[k] h_{k + shift}`` of a scheme.
+    """The control law of a scheme and the maps it evaluates it with.
 
     Attributes:
-        G: ``(N+1, m, n)``.
-        F: ``(N+1, m, n)``.
+        G: ``(N+1, m, n)`` feedback gain (14) (discrete: of ``u_k = G_k x_k + F_k h_{k+1}``).
+        F: ``(N+1, m, n)`` gain on the adjoint.
+        lam: continuous only: ``(R0, Kx, Kh, Kr)``: ``λ_0 = R0 x_0 + h_0`` and, at the
+            samples ``k = 1..N`` from the step before it (each ``(N, n, ...)``),
+            ``λ_k = Kx[k-1] x_{k-1} + Kh[k-1] h_k + Kr[k-1] [r_{k-1}; r_k]``. Equal to
+            ``R_k x_k + h_k``, but well conditioned when ``R_k`` is huge (a large terminal
+            weight S: ``D'SD x_N - D'S r_N`` cancels catastrophically, this does not).
     """
 
     G: Array
     F: Array
+    lam: tuple | None = None
 
 
 def _sym(X):
@@ -153,23 +159,41 @@ class Continuous:
         return jnp.linalg.solve(Acl.T, D.T @ model.weights.Q @ r)  # 0 = -Acl' h + D'Q r
 
     def gains(self, model: Model, R: Array) -> Gains:
-        """(14): ``G_k = -P^-1 B' R_k``; ``F = -P^-1 B'``."""
-        F = model.aux.F
+        """(14): ``G_k = -P^-1 B' R_k``; ``F = -P^-1 B'``; and the costate maps of ``Gains``.
+
+        From ``x_k = A x_{k-1} - C λ_k + b_{k-1}`` and ``λ_k = R_k x_k + h_k``:
+        ``λ_k = (I + R_k C)^-1 (R_k (A x_{k-1} + b_{k-1}) + h_k)``, one pivoted solve per step.
+        """
+        F, el = model.aux.F, model.element
         G = jnp.einsum("mi,kin->kmn", F, R)
-        return Gains(G, jnp.broadcast_to(F, G.shape))
+        n = R.shape[-1]
+        C = el.Lc @ el.Lc.T
+        K = jnp.linalg.solve(jnp.eye(n, dtype=R.dtype) + R[1:] @ C,
+                             jnp.concatenate([R[1:], jnp.broadcast_to(jnp.eye(n, dtype=R.dtype),
+                                                                      R[1:].shape)], axis=-1))
+        K1, Kh = K[..., :n], K[..., n:]
+        return Gains(G, jnp.broadcast_to(F, G.shape), (R[0], K1 @ el.A, Kh, K1 @ el.Bb))
 
-    def control(self, gains: Gains, x: Array, h: Array) -> Array:
-        """(13) ``u_k = G_k x_k + F h_k``; batch-last ``x, h (N+1, n, B)`` -> ``(N+1, m, B)``."""
-        return bmv(gains.G, x) + mv(gains.F[0], h)
+    @staticmethod
+    def costate(gains: Gains, x: Array, h: Array, r: Array) -> Array:
+        """``λ = R x + h`` at the samples, ``(N+1, n, B)``, evaluated stably (see ``Gains``)."""
+        R0, Kx, Kh, Kr = gains.lam
+        rr = jnp.concatenate([r[:-1], r[1:]], axis=1)
+        tail = bmv(Kx, x[:-1]) + bmv(Kh, h[1:]) + bmv(Kr, rr)
+        return jnp.concatenate([mv(R0, x[:1]) + h[:1], tail], axis=0)
 
-    def cost(self, model: Model, R: Array, x: Array, u: Array, h: Array, r: Array) -> Array:
+    def control(self, gains: Gains, x: Array, h: Array, r: Array) -> Array:
+        """(13) ``u_k = -P^-1 B' λ_k``, ``λ_k = R_k x_k + h_k``; batch-last ``(N+1, m, B)``."""
+        return mv(gains.F[0], self.costate(gains, x, h, r))
+
+    def cost(self, model: Model, gains: Gains, x: Array, u: Array, h: Array, r: Array):
         """J of (12), exact for r linear between samples: ``(B,)`` from batch-last arrays.
 
         On each step the running cost is ``1/2 w' W w`` with ``w = [x_k; λ_k; r_k; Δr_k]`` and
         ``W`` the Gramian of the step; it is evaluated as ``|Lw' w|^2`` (no cancellation).
         """
         del u
-        lam = bmv(R[:-1], x[:-1]) + h[:-1]
+        lam = self.costate(gains, x, h, r)[:-1]
         w = jnp.concatenate([x[:-1], lam, r[:-1], r[1:] - r[:-1]], axis=1)
         v = mv(model.aux.Lw.T, w)
         return 0.5 * jnp.sum(v * v, axis=(0, 1)) + _terminal_cost(model, x, r)
@@ -228,14 +252,14 @@ class Discrete:
         G, F = GF[..., :n], GF[..., n:]
         return Gains(jnp.concatenate([G, G[-1:]]), jnp.concatenate([F, F[-1:]]))
 
-    def control(self, gains: Gains, x: Array, h: Array) -> Array:
+    def control(self, gains: Gains, x: Array, h: Array, r: Array) -> Array:
         """``u_k = G_k x_k + F_k h_{k+1}``, ``u_N = u_{N-1}``; batch-last ``(N+1, m, B)``."""
         u = bmv(gains.G[:-1], x[:-1]) + bmv(gains.F[:-1], h[1:])
         return jnp.concatenate([u, u[-1:]], axis=0)
 
-    def cost(self, model: Model, R: Array, x: Array, u: Array, h: Array, r: Array) -> Array:
+    def cost(self, model: Model, gains: Gains, x: Array, u: Array, h: Array, r: Array):
         """``J_d = 1/2 e_N' S e_N + dt/2 sum_{k<N} (e_k'Q e_k + u_k'P u_k)``: ``(B,)``."""
-        del R, h
+        del gains, h
         W, D = model.weights, model.system.D
         e = r[:-1] - mv(D, x[:-1])
         running = 0.5 * (quad(W.Q, e) + quad(W.P, u[:-1])).sum(axis=0)

@@ -139,8 +139,8 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     x = forward_pass(strat, maps, h, r, x0)
     gains = scheme.gains(model, ric.R)
     want = set(outputs)
-    u = scheme.control(gains, x, h) if want & {"u", "cost"} else None
-    J = scheme.cost(model, ric.R, x, u, h, r) if "cost" in want else None
+    u = scheme.control(gains, x, h, r) if want & {"u", "cost"} else None
+    J = scheme.cost(model, gains, x, u, h, r) if "cost" in want else None
 
     def public(a):  # (N+1, k, B) -> (..., N+1, k)
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))

@@ -54,6 +54,20 @@ _LONG_CONFIGS = [(s, N, dt) for s in [(1, 1, 1), (2, 1, 1), (3, 2, 2), (4, 2, 1)
 CONFIGS = _FAST_CONFIGS if PROFILE == "fast" else _LONG_CONFIGS
 
 TOL = {"discrete": 1e-8, "continuous": 1e-8}  # relative (max-norm) on u, x and |J|
+# Absolute floor of the relative errors: a control that is zero (Q = S = 0) is matched by any
+# rounding-level answer (the oracles themselves return 1e-15 there).
+FLOOR = 1e-6
+
+
+def tolerance(method, rec):
+    """TOL, widened by the conditioning of the terminal control.
+
+    With a terminal weight S large against P the last samples' control is a huge gain times a
+    small terminal error: its condition number grows like the terminal closed-loop rate times
+    dt (``rho_f_dt``, up to 1e9 in the draws). The two independent oracles disagree by up to
+    7e-6 at rho_f_dt = 6e8; the tolerance grows with sqrt(rho_f_dt) above 1.
+    """
+    return TOL[method] * max(1.0, rec["rho_f_dt"]) ** 0.5
 BVP_MAX_RHO_DT = 3.0  # above this the exact BVP loses digits (exp(H dt)); use solve_ivp (Radau)
 
 # (method, message pattern, condition on the draw's metrics, why it is a genuine limit)
@@ -202,8 +216,8 @@ def classify(pr, method, horizon):
     eu = ex = ec = 0.0
     for b, ref in enumerate(refs):
         ub = u[b, :-1] if method == "discrete" else u[b]
-        eu = max(eu, O.rel_err(ub, ref.u, 1e-10))
-        ex = max(ex, O.rel_err(x[b], ref.x, 1e-10))
+        eu = max(eu, O.rel_err(ub, ref.u, FLOOR))
+        ex = max(ex, O.rel_err(x[b], ref.x, FLOOR))
         ec = max(ec, abs(float(J[b]) - ref.cost) / (abs(ref.cost) + 1e-14))
     if horizon == "infinite":  # the constant Riccati solution is the stabilising ARE's
         A, B, D, Q, P = (pr[k] for k in "ABDQP")
@@ -211,7 +225,7 @@ def classify(pr, method, horizon):
              else O.care_gain(A, B, D, Q, P)[0])
         ec = max(ec, O.rel_err(np.asarray(sol.R[0]), X, 1e-10))
     rec.update(err_u=eu, err_x=ex, err_cost=ec)  # err_cost includes R vs the ARE (infinite)
-    rec["class"] = "ok" if max(eu, ex, ec) <= TOL[method] else "wrong"
+    rec["class"] = "ok" if max(eu, ex, ec) <= tolerance(method, rec) else "wrong"
     return rec
 
 

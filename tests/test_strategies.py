@@ -1,0 +1,240 @@
+"""strategy="parallel" (associative scans) gives strategy="sequential"'s solution, and its gradients.
+
+Random coupled plants (seeded numpy): A = M - (max Re eig(M) + 1/2) I is Hurwitz, so (A, B) is
+stabilisable and (A, D'QD) detectable for any draw (infinite horizons well posed; checked with
+scipy's CARE anyway); Q, P, S random SPD, S > 0, x0 != 0, a batch of 3 references.
+
+Compile time dominates this file (about 5-15 s per (method, horizon, strategy, dtype) on a 2-core
+CPU), so the solves of one plant are compiled together in one ``jax.jit`` (``lqt.solve`` works
+under ``jit``; its entry value checks are then skipped, so every status is checked here instead):
+
+- plant 3 (n=3, m=2, p=2): both methods x all three horizons x both strategies, float64, and
+  ``strategy="auto"`` (bitwise sequential on CPU);
+- plant 4 (n=4, m=1, p=2): the finite horizon of both methods (where the Riccati pass itself is
+  an associative scan) and the continuous infinite horizon, in float32 and float64;
+- plant 2 (n=2, m=2, p=1): gradients of the summed cost (continuous, finite) w.r.t. the scalar Q,
+  P and the reference, parallel vs sequential and vs central finite differences, and the primal
+  fields of that solve.
+
+The error measure is ``max|a - b| / max|b|`` over the whole field.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+import lqtjax as lqt
+
+N, DT = 300, 0.02
+METHODS = ("continuous", "discrete")
+HORIZONS = ("finite", "infinite", "infinite_paper")
+FIELDS = ("x", "u", "h", "R", "G", "cost")
+TOL64 = 1e-10
+TOL32 = 1e-5  # float32 parallel vs float32 sequential
+# float32 parallel vs float64 sequential. Measured max over fields/cases on plant 4: ~5e-6
+# (continuous ~2e-6, discrete ~5e-6: the float32 rounding of the step matrices, eps = 1.2e-7,
+# amplified by the conditioning of the Riccati recursion over N = 300 steps); 1e-4 leaves 20x.
+TOL32_VS64 = 1e-4
+
+
+def rel(a, b) -> float:
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    assert np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+    return float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+
+
+def draw(seed, n, m, p):
+    """A random coupled, Hurwitz plant with SPD weights, 3 references and 3 initial states."""
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n))
+    A = M - (np.max(np.linalg.eigvals(M).real) + 0.5) * np.eye(n)
+    B = rng.standard_normal((n, m))
+    D = rng.standard_normal((p, n))
+
+    def spd(k, scale):
+        X = rng.standard_normal((k, k))
+        return scale * (X @ X.T / k + 0.5 * np.eye(k))
+
+    Q, P, S = spd(p, 20.0), spd(m, 1.0), spd(p, 5.0)
+    t = DT * np.arange(N + 1)
+    r = (np.sin(t[None, :, None] * rng.uniform(0.5, 2.0, (3, 1, p)) + rng.uniform(0, 3, (3, 1, p)))
+         + 0.3 * np.cumsum(rng.standard_normal((3, N + 1, p)), axis=1) * np.sqrt(DT))
+    x0 = rng.standard_normal((3, n))
+    # independent well-posedness checks: stabilising CARE solution, modest rho(H) dt
+    X = scipy.linalg.solve_continuous_are(A, B, D.T @ Q @ D, P)
+    assert np.max(np.linalg.eigvals(A - B @ np.linalg.solve(P, B.T @ X)).real) < 0
+    H = np.block([[A, -B @ np.linalg.solve(P, B.T)], [-D.T @ Q @ D, -A.T]])
+    assert np.max(np.abs(np.linalg.eigvals(H))) * DT < 1.0
+    return dict(A=A, B=B, D=D, Q=Q, P=P, S=S, r=r, x0=x0)
+
+
+def solve(c, method, horizon, strategy, **kw):
+    return lqt.solve(lqt.LinearSystem(c["A"], c["B"], c["D"]), lqt.Weights(c["Q"], c["P"], c["S"]),
+                     c["r"], DT, c["x0"], method=method, horizon=horizon, strategy=strategy, **kw)
+
+
+def cast(c, dtype):
+    return {k: jnp.asarray(v, dtype) for k, v in c.items()}
+
+
+def check_status(sols):
+    for key, s in sols.items():
+        assert np.all(np.asarray(s.status) == 0), (key, s.status)
+
+
+@pytest.fixture(scope="module")
+def plant3():
+    """Plant 3, float64: every (method, horizon, strategy), plus auto, in one compile."""
+    c = draw(3, 3, 2, 2)
+
+    @jax.jit
+    def run(c):
+        out = {f"{m}/{h}/{s}": solve(c, m, h, s)
+               for m in METHODS for h in HORIZONS for s in ("sequential", "parallel")}
+        out["continuous/finite/auto"] = solve(c, "continuous", "finite", "auto")
+        return out
+
+    sols = run(cast(c, jnp.float64))
+    check_status(sols)
+    return sols
+
+
+@pytest.fixture(scope="module")
+def plant4():
+    """Plant 4: finite (both methods) and continuous infinite, float32 and float64."""
+    c = draw(4, 4, 1, 2)
+    cases = [("continuous", "finite"), ("discrete", "finite"), ("continuous", "infinite")]
+
+    @jax.jit
+    def run(c64, c32):
+        out = {}
+        for m, h in cases:
+            for s in ("sequential", "parallel"):
+                out[f"{m}/{h}/{s}/f64"] = solve(c64, m, h, s)
+                out[f"{m}/{h}/{s}/f32"] = solve(c32, m, h, s)
+        return out
+
+    sols = run(cast(c, jnp.float64), cast(c, jnp.float32))
+    check_status(sols)
+    for key, s in sols.items():
+        assert s.x.dtype == (jnp.float32 if key.endswith("f32") else jnp.float64), key
+    return cases, sols
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("horizon", HORIZONS)
+def test_parallel_equals_sequential_float64(plant3, method, horizon):
+    seq, par = plant3[f"{method}/{horizon}/sequential"], plant3[f"{method}/{horizon}/parallel"]
+    errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
+    assert max(errs.values()) <= TOL64, errs
+    # the two really are different computations (not the same program twice)
+    if horizon == "finite":
+        assert errs["R"] > 0 or errs["x"] > 0, errs
+
+
+def test_parallel_equals_sequential_float64_other_shape(plant4):
+    cases, sols = plant4
+    for m, h in cases:
+        seq, par = sols[f"{m}/{h}/sequential/f64"], sols[f"{m}/{h}/parallel/f64"]
+        errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
+        assert max(errs.values()) <= TOL64, (m, h, errs)
+
+
+def test_parallel_equals_sequential_float32(plant4):
+    cases, sols = plant4
+    table = []
+    for m, h in cases:
+        seq32, par32 = sols[f"{m}/{h}/sequential/f32"], sols[f"{m}/{h}/parallel/f32"]
+        seq64 = sols[f"{m}/{h}/sequential/f64"]
+        e32 = {f: rel(getattr(par32, f), getattr(seq32, f)) for f in FIELDS}
+        e64 = {f: rel(getattr(par32, f), getattr(seq64, f)) for f in FIELDS}
+        table.append((m, h, max(e32.values()), max(e64.values())))
+        assert max(e32.values()) <= TOL32, (m, h, e32)
+        assert max(e64.values()) <= TOL32_VS64, (m, h, e64)
+    print("\nfloat32 parallel: max rel. error vs float32 sequential | vs float64 sequential")
+    for m, h, a, b in table:
+        print(f"  {m:10s} {h:8s} {a:9.2e} | {b:9.2e}")
+
+
+def test_auto_is_sequential_on_cpu(plant3):
+    if jax.default_backend() != "cpu":
+        pytest.skip("auto picks parallel off CPU")
+    seq, auto = plant3["continuous/finite/sequential"], plant3["continuous/finite/auto"]
+    for f in FIELDS:  # bitwise: the same program (parallel differs at ~1e-15, see above)
+        np.testing.assert_array_equal(np.asarray(getattr(auto, f)), np.asarray(getattr(seq, f)),
+                                      err_msg=f)
+
+
+def test_unknown_strategy_raises():
+    c = draw(3, 3, 2, 2)
+    with pytest.raises(ValueError, match="strategy"):
+        solve(c, "continuous", "finite", "paralel")
+    with pytest.raises(ValueError, match="strategy"):
+        solve(c, "discrete", "finite", None)
+
+
+# --- gradients ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def grads2():
+    """Plant 2: value, gradient (q, P, r) and the primal solution, per strategy, one compile."""
+    c = draw(2, 2, 2, 1)
+    A, B, D, S, x0 = (jnp.asarray(c[k]) for k in ("A", "B", "D", "S", "x0"))
+
+    def loss(q, P, r, strategy):
+        sol = lqt.solve(lqt.LinearSystem(A, B, D), lqt.Weights(q, P, S), r, DT, x0,
+                        method="continuous", strategy=strategy)
+        return jnp.sum(sol.cost), sol
+
+    @jax.jit
+    def run(q, P, r):
+        return {s: jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True)(q, P, r, s)
+                for s in ("sequential", "parallel")}
+
+    q0, P0, r0 = jnp.asarray(7.0), jnp.asarray(c["P"]), jnp.asarray(c["r"])
+    return run, (q0, P0, r0)
+
+
+def test_parallel_primal_equals_sequential_n2(grads2):
+    run, args = grads2
+    out = run(*args)
+    (_, seq), _ = out["sequential"]
+    (_, par), _ = out["parallel"]
+    check_status({"seq": seq, "par": par})
+    errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
+    assert max(errs.values()) <= TOL64, errs
+
+
+def test_parallel_gradients_equal_sequential(grads2):
+    run, args = grads2
+    out = run(*args)
+    (_, _), g_seq = out["sequential"]
+    (_, _), g_par = out["parallel"]
+    for name, a, b in zip(("q", "P", "r"), g_par, g_seq):
+        assert np.all(np.isfinite(np.asarray(a))), name
+        assert np.max(np.abs(np.asarray(b))) > 0, name
+        assert rel(a, b) <= 1e-8, (name, rel(a, b))
+
+
+def test_parallel_gradients_match_finite_differences(grads2):
+    run, (q0, P0, r0) = grads2
+    (_, _), g = run(q0, P0, r0)["parallel"]
+    rng = np.random.default_rng(11)
+    E = rng.standard_normal(P0.shape)
+    dirs = {"q": (jnp.asarray(1.0), jnp.zeros_like(P0), jnp.zeros_like(r0)),
+            "P": (jnp.asarray(0.0), jnp.asarray(E + E.T), jnp.zeros_like(r0)),
+            "r": (jnp.asarray(0.0), jnp.zeros_like(P0), jnp.asarray(rng.standard_normal(r0.shape)))}
+    scale = {"q": float(q0), "P": float(jnp.abs(P0).max()), "r": float(jnp.abs(r0).max())}
+    for name, (dq, dP, dr) in dirs.items():
+        eps = 1e-5 * scale[name] / float(max(jnp.abs(dq), jnp.abs(dP).max(), jnp.abs(dr).max()))
+
+        def value(sign, dq=dq, dP=dP, dr=dr, eps=eps):
+            (v, _), _ = run(q0 + sign * eps * dq, P0 + sign * eps * dP, r0 + sign * eps * dr)[
+                "parallel"]
+            return float(v)
+
+        fd = (value(1.0) - value(-1.0)) / (2 * eps)
+        ad = float(g[0] * dq + jnp.sum(g[1] * dP) + jnp.sum(g[2] * dr))
+        assert abs(ad - fd) <= 1e-6 * abs(fd), (name, ad, fd)
