@@ -12,11 +12,11 @@ from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
 from lqtjax.discretize import zoh
 from lqtjax.riccati import RiccatiSolution
-from lqtjax.solve import Solution, feedforward, solve
+from lqtjax.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.systems import LinearSystem, rest_state
 from lqtjax.weights import Weights
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 # Submodules that need MuJoCo MJX are imported on first use, so that ``import lqtjax`` (the core)
 # works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_control``, ``lqt.mjx_models``,
@@ -40,6 +40,7 @@ __all__ = [
     "Weights",
     "are",
     "baselines",
+    "check",
     "feedforward",
     "laws",
     "metrics",
@@ -53,6 +54,7 @@ __all__ = [
     "solve",
     "solve_continuous_are",
     "solve_discrete_are",
+    "status_messages",
     "systems",
     "tuning",
     "zoh",

@@ -387,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--p", type=float, default=1.0, help="control weight p (1)")
     gen.add_argument("--s", type=float, default=0.0, help="terminal weight s (0)")
     gen.add_argument("--method", choices=("continuous", "discrete"), default="continuous")
-    gen.add_argument("--horizon", choices=("finite", "infinite"), default="finite")
+    gen.add_argument("--horizon", choices=("finite", "infinite", "infinite_paper"),
+                     default="finite")
     gen.add_argument("--x64", action="store_true", help="solve in float64")
     budget = default_memory_budget()
     gen.add_argument("--max-memory", type=parse_size, default=budget, metavar="SIZE",
