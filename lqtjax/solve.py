@@ -30,10 +30,14 @@ STATUS_ARE_UNCERTIFIED = 2  # infinite horizon: the ARE solution does not stabil
 STATUS_RESULT_NONFINITE = 4  # the solve overflowed (too stiff for the dtype)
 STATUS_X0_NONFINITE = 8  # this reference's x0 holds NaN/inf
 STATUS_MODEL_NONFINITE = 16  # the system or the weights hold NaN/inf
+STATUS_WEIGHTS_INVALID = 32  # P not positive definite, or Q or S not positive semidefinite
 STATUS_MESSAGES = {
     STATUS_REFERENCE_NONFINITE: "reference contains NaN or inf",
     STATUS_X0_NONFINITE: "x0 contains NaN or inf",
     STATUS_MODEL_NONFINITE: "the system or the weights contain NaN or inf",
+    STATUS_WEIGHTS_INVALID: (
+        "the weights are invalid: P must be symmetric positive definite, Q and S symmetric "
+        "positive semidefinite (lqtjax._validation.weight_diagnostics)"),
     STATUS_ARE_UNCERTIFIED: (
         "horizon='infinite': the algebraic Riccati solution failed its certificate (the closed "
         "loop is not stable): the plant is not stabilisable or an unstable mode is not observed "
@@ -146,6 +150,9 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
 
     model_ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
+    weights_ok = (V.weight_diagnostics(W.P, definite=True, xp=jnp).ok
+                  & V.weight_diagnostics(W.Q, definite=False, xp=jnp).ok
+                  & V.weight_diagnostics(W.S, definite=False, xp=jnp).ok)
     r_ok, x0_ok = _finite_rows(r), _finite_rows(x0[None])
     in_ok = r_ok & x0_ok & model_ok
     out_ok = _finite_rows(x) & _finite_rows(h) & jnp.all(jnp.isfinite(ric.R))
@@ -156,6 +163,7 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     status = (jnp.where(r_ok, 0, STATUS_REFERENCE_NONFINITE)
               | jnp.where(x0_ok, 0, STATUS_X0_NONFINITE)
               | jnp.where(model_ok, 0, STATUS_MODEL_NONFINITE)
+              | jnp.where(weights_ok | ~model_ok, 0, STATUS_WEIGHTS_INVALID)
               | jnp.where(ric.ok | ~in_ok, 0, STATUS_ARE_UNCERTIFIED)
               | jnp.where(out_ok | ~in_ok, 0, STATUS_RESULT_NONFINITE)).astype(jnp.int32)
     pick = {
