@@ -28,6 +28,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
 import platform
 import statistics
@@ -53,6 +54,7 @@ except ImportError:  # older checkouts
 
 DT, N, Q, P = 1e-3, 4000, 1e4, 1.0
 N_WAYPOINTS, SPEED, EXTENT = 6, 1.0, 0.5
+WATCHDOG_S = 900.0
 ALL_OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
 METHODS = ("continuous", "discrete")
 STRATEGIES = ("sequential", "parallel")
@@ -71,8 +73,20 @@ def problem(batch, dof, dtype, n_steps=N, seed=0):
     return system, weights, ref, lqt.rest_state(system, ref[:, 0]).astype(dtype)
 
 
-def timed(fn, repeats):
-    """``(first_s, median_s, out)``: the first call (compiles) and the median of ``repeats``."""
+def timed(fn, repeats, watchdog_s=WATCHDOG_S):
+    """``(first_s, median_s, out)``: the first call (compiles) and the median of ``repeats``.
+
+    If one case takes longer than ``watchdog_s``, every thread's stack goes to stderr (a hang of
+    the XLA CPU runtime was seen twice on a loaded 2-core machine; the run goes on).
+    """
+    faulthandler.dump_traceback_later(watchdog_s, repeat=True)
+    try:
+        return _timed(fn, repeats)
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+
+
+def _timed(fn, repeats):
     start = time.perf_counter()
     out = jax.block_until_ready(fn())
     first = time.perf_counter() - start

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 from jax import Array
-from jax.scipy.linalg import expm
+
+from lqtjax.numerics import expm_balanced
 
 
 def zoh(A: Array, B: Array, dt: float) -> tuple[Array, Array]:
@@ -23,5 +24,5 @@ def zoh(A: Array, B: Array, dt: float) -> tuple[Array, Array]:
     """
     n, m = B.shape
     block = jnp.zeros((n + m, n + m), A.dtype).at[:n, :n].set(A).at[:n, n:].set(B)
-    E = expm(block * dt)
+    E = expm_balanced(block * dt)
     return E[:n, :n], E[:n, n:]

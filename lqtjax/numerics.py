@@ -13,7 +13,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax import Array
-from jax.scipy.linalg import expm
 
 
 def rk4(f0, fm, f1, y, h):
@@ -53,6 +52,47 @@ def balance(M: Array, sweeps: int = 12) -> Array:
         return d * f
 
     return jax.lax.fori_loop(0, sweeps, sweep, jnp.ones(M.shape[0], M.dtype))
+
+
+_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+           129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+           40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+_THETA13 = 5.371920351148152
+_MAX_SQUARINGS = 48
+
+
+def expm(M: Array) -> Array:
+    """Matrix exponential: Padé 13 with scaling and squaring (Higham 2005), compact to compile.
+
+    ``jax.scipy.linalg.expm`` traces five Padé degrees and selects one; this traces one, and the
+    squarings as a masked loop of fixed length (no data-dependent control flow: differentiable
+    in both modes). Accurate to rounding for ``||M||_1`` up to ``5.37 * 2**48``.
+
+    Args:
+        M: ``(d, d)``.
+
+    Returns:
+        ``(d, d)``.
+    """
+    b = _PADE13
+    norm = jnp.max(jnp.sum(jnp.abs(M), axis=0))
+    s = jnp.clip(jnp.ceil(jnp.log2(jnp.maximum(norm, 1e-30) / _THETA13)), 0, _MAX_SQUARINGS)
+    s = jax.lax.stop_gradient(s)
+    A = M / jnp.exp2(s)
+    eye = jnp.eye(M.shape[0], dtype=M.dtype)
+    A2 = A @ A
+    A4 = A2 @ A2
+    A6 = A4 @ A2
+    U = A @ (A6 @ (b[13] * A6 + b[11] * A4 + b[9] * A2) + b[7] * A6 + b[5] * A4 + b[3] * A2
+             + b[1] * eye)
+    V = A6 @ (b[12] * A6 + b[10] * A4 + b[8] * A2) + b[6] * A6 + b[4] * A4 + b[2] * A2 \
+        + b[0] * eye
+    X = jnp.linalg.solve(V - U, V + U)
+
+    def square(i, X):
+        return jnp.where(i < s, X @ X, X)
+
+    return jax.lax.fori_loop(0, _MAX_SQUARINGS, square, X)
 
 
 def expm_balanced(M: Array) -> Array:

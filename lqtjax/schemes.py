@@ -31,21 +31,21 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
-from jax.scipy.linalg import expm
 
 from lqtjax import are
 from lqtjax._affine import bmv, mv, quad
 from lqtjax.discretize import zoh
-from lqtjax.numerics import gramian, psd_factor, ramp_generator, ramp_step
+from lqtjax.numerics import expm_balanced, gramian, psd_factor, ramp_generator, ramp_step
 from lqtjax.systems import LinearSystem
 from lqtjax.weights import Weights
 
 # Largest rho(H) * dt the continuous scheme admits, by dtype itemsize: rho is the spectral radius
 # of the Hamiltonian [[A, -B P^-1 B'], [-D'QD, -A']]. The step's exponential has entries up to
 # exp(rho dt), and the element is read off it by an inverse, so rounding grows like
-# exp(2 rho dt) eps. Measured (tests/test_schemes.py) the relative error in u stays below
-# ~1e-9 (float64) and ~1e-4 (float32) up to these values.
-CONTINUOUS_RHO_DT_MAX = {8: 6.0, 4: 2.0}
+# exp(2 rho dt) eps. Measured against solve_ivp (tests/test_schemes.py, 7 random plants and the
+# reliability issue's example): the relative error in u stays below 7e-10 in float64 up to 6 (5.6e-8
+# at 8) and below 6e-5 in float32 up to 3 (2.7e-4 at 4, 7e-3 at 5).
+CONTINUOUS_RHO_DT_MAX = {8: 6.0, 4: 3.0}
 
 
 class Element(NamedTuple):
@@ -218,7 +218,7 @@ class Discrete:
         # Ad - I = A int_0^dt exp(A s) ds, read off exp([[A, I], [0, 0]] dt) without cancellation
         block = jnp.zeros((2 * n, 2 * n), A.dtype).at[:n, :n].set(A).at[:n, n:].set(
             jnp.eye(n, dtype=A.dtype))
-        AdmI = A @ expm(block * dt)[:n, n:]
+        AdmI = A @ expm_balanced(block * dt)[:n, n:]
         return Model(system, W, element, _DiscreteAux(jnp.asarray(dt, A.dtype), Ad, Bd, Pd, AdmI))
 
     def infinite(self, model: Model) -> tuple[Array, Array]:

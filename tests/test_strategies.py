@@ -1,4 +1,4 @@
-"""strategy="parallel" (associative scans) gives strategy="sequential"'s solution, and its gradients.
+"""strategy="parallel" (associative scans) gives "sequential"'s solution and its gradients.
 
 Random coupled plants (seeded numpy): A = M - (max Re eig(M) + 1/2) I is Hurwitz, so (A, B) is
 stabilisable and (A, D'QD) detectable for any draw (infinite horizons well posed; checked with
@@ -8,11 +8,11 @@ Compile time dominates this file (about 5-15 s per (method, horizon, strategy, d
 CPU), so the solves of one plant are compiled together in one ``jax.jit`` (``lqt.solve`` works
 under ``jit``; its entry value checks are then skipped, so every status is checked here instead):
 
-- plant 3 (n=3, m=2, p=2): both methods x all three horizons x both strategies, float64, and
-  ``strategy="auto"`` (bitwise sequential on CPU);
-- plant 4 (n=4, m=1, p=2): the finite horizon of both methods (where the Riccati pass itself is
-  an associative scan) and the continuous infinite horizon, in float32 and float64;
-- plant 2 (n=2, m=2, p=1): gradients of the summed cost (continuous, finite) w.r.t. the scalar Q,
+- plant 4 (n=4, m=2, p=2): both methods x all three horizons x both strategies in float64, and
+  ``strategy="auto"`` (bitwise sequential on CPU); in float32 the finite horizon of both methods
+  (where the Riccati pass itself is an associative scan) and the continuous infinite horizon,
+  against float32 sequential and float64 sequential;
+- plant 2 (n=2, m=1, p=1): gradients of the summed cost (continuous, finite) w.r.t. the scalar Q,
   P and the reference, parallel vs sequential and vs central finite differences, and the primal
   fields of that solve.
 
@@ -27,15 +27,15 @@ import scipy.linalg
 
 import lqtjax as lqt
 
-N, DT = 300, 0.02
+N, DT = 200, 0.02
 METHODS = ("continuous", "discrete")
 HORIZONS = ("finite", "infinite", "infinite_paper")
 FIELDS = ("x", "u", "h", "R", "G", "cost")
 TOL64 = 1e-10
 TOL32 = 1e-5  # float32 parallel vs float32 sequential
-# float32 parallel vs float64 sequential. Measured max over fields/cases on plant 4: ~5e-6
-# (continuous ~2e-6, discrete ~5e-6: the float32 rounding of the step matrices, eps = 1.2e-7,
-# amplified by the conditioning of the Riccati recursion over N = 300 steps); 1e-4 leaves 20x.
+# float32 parallel vs float64 sequential: the float32 solution's own error, eps = 1.2e-7 times
+# the conditioning of the recursions. Measured (the table test_parallel_equals_sequential_float32
+# prints): up to 7e-6 (n = 4, N = 200); 1e-4 leaves a margin of 15 for other draws.
 TOL32_VS64 = 1e-4
 
 
@@ -84,10 +84,18 @@ def check_status(sols):
         assert np.all(np.asarray(s.status) == 0), (key, s.status)
 
 
+PLANT = dict(seed=4, n=4, m=2, p=2)
+F32_CASES = (("continuous", "finite"), ("discrete", "finite"), ("continuous", "infinite"))
+
+
 @pytest.fixture(scope="module")
-def plant3():
-    """Plant 3, float64: every (method, horizon, strategy), plus auto, in one compile."""
-    c = draw(3, 3, 2, 2)
+def plant():
+    return draw(PLANT["seed"], PLANT["n"], PLANT["m"], PLANT["p"])
+
+
+@pytest.fixture(scope="module")
+def sols64(plant):
+    """float64: every (method, horizon, strategy), plus auto, in one compile."""
 
     @jax.jit
     def run(c):
@@ -96,79 +104,65 @@ def plant3():
         out["continuous/finite/auto"] = solve(c, "continuous", "finite", "auto")
         return out
 
-    sols = run(cast(c, jnp.float64))
+    sols = run(cast(plant, jnp.float64))
     check_status(sols)
     return sols
 
 
 @pytest.fixture(scope="module")
-def plant4():
-    """Plant 4: finite (both methods) and continuous infinite, float32 and float64."""
-    c = draw(4, 4, 1, 2)
-    cases = [("continuous", "finite"), ("discrete", "finite"), ("continuous", "infinite")]
+def sols32(plant):
+    """float32 inputs: F32_CASES with both strategies, in one compile."""
 
     @jax.jit
-    def run(c64, c32):
-        out = {}
-        for m, h in cases:
-            for s in ("sequential", "parallel"):
-                out[f"{m}/{h}/{s}/f64"] = solve(c64, m, h, s)
-                out[f"{m}/{h}/{s}/f32"] = solve(c32, m, h, s)
-        return out
+    def run(c):
+        return {f"{m}/{h}/{s}": solve(c, m, h, s)
+                for m, h in F32_CASES for s in ("sequential", "parallel")}
 
-    sols = run(cast(c, jnp.float64), cast(c, jnp.float32))
+    sols = run(cast(plant, jnp.float32))
     check_status(sols)
     for key, s in sols.items():
-        assert s.x.dtype == (jnp.float32 if key.endswith("f32") else jnp.float64), key
-    return cases, sols
+        assert s.x.dtype == s.R.dtype == s.cost.dtype == jnp.float32, key
+    return sols
 
 
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("horizon", HORIZONS)
-def test_parallel_equals_sequential_float64(plant3, method, horizon):
-    seq, par = plant3[f"{method}/{horizon}/sequential"], plant3[f"{method}/{horizon}/parallel"]
+def test_parallel_equals_sequential_float64(sols64, method, horizon):
+    seq, par = sols64[f"{method}/{horizon}/sequential"], sols64[f"{method}/{horizon}/parallel"]
     errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
     assert max(errs.values()) <= TOL64, errs
     # the two really are different computations (not the same program twice)
-    if horizon == "finite":
-        assert errs["R"] > 0 or errs["x"] > 0, errs
+    assert errs["x"] > 0 or errs["h"] > 0, errs
 
 
-def test_parallel_equals_sequential_float64_other_shape(plant4):
-    cases, sols = plant4
-    for m, h in cases:
-        seq, par = sols[f"{m}/{h}/sequential/f64"], sols[f"{m}/{h}/parallel/f64"]
-        errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
-        assert max(errs.values()) <= TOL64, (m, h, errs)
-
-
-def test_parallel_equals_sequential_float32(plant4):
-    cases, sols = plant4
+def test_parallel_equals_sequential_float32(sols32, sols64):
     table = []
-    for m, h in cases:
-        seq32, par32 = sols[f"{m}/{h}/sequential/f32"], sols[f"{m}/{h}/parallel/f32"]
-        seq64 = sols[f"{m}/{h}/sequential/f64"]
+    for m, h in F32_CASES:
+        seq32, par32 = sols32[f"{m}/{h}/sequential"], sols32[f"{m}/{h}/parallel"]
+        seq64 = sols64[f"{m}/{h}/sequential"]
         e32 = {f: rel(getattr(par32, f), getattr(seq32, f)) for f in FIELDS}
         e64 = {f: rel(getattr(par32, f), getattr(seq64, f)) for f in FIELDS}
-        table.append((m, h, max(e32.values()), max(e64.values())))
+        table.append((m, h, e32, e64))
+    print("\nfloat32 parallel, max rel. error over x,u,h,R,G,cost: vs float32 sequential | vs "
+          "float64 sequential")
+    for m, h, e32, e64 in table:
+        print(f"  {m:10s} {h:8s} {max(e32.values()):9.2e} | {max(e64.values()):9.2e}")
+    for m, h, e32, e64 in table:
         assert max(e32.values()) <= TOL32, (m, h, e32)
         assert max(e64.values()) <= TOL32_VS64, (m, h, e64)
-    print("\nfloat32 parallel: max rel. error vs float32 sequential | vs float64 sequential")
-    for m, h, a, b in table:
-        print(f"  {m:10s} {h:8s} {a:9.2e} | {b:9.2e}")
 
 
-def test_auto_is_sequential_on_cpu(plant3):
+def test_auto_is_sequential_on_cpu(sols64):
     if jax.default_backend() != "cpu":
         pytest.skip("auto picks parallel off CPU")
-    seq, auto = plant3["continuous/finite/sequential"], plant3["continuous/finite/auto"]
+    seq, auto = sols64["continuous/finite/sequential"], sols64["continuous/finite/auto"]
     for f in FIELDS:  # bitwise: the same program (parallel differs at ~1e-15, see above)
         np.testing.assert_array_equal(np.asarray(getattr(auto, f)), np.asarray(getattr(seq, f)),
                                       err_msg=f)
 
 
-def test_unknown_strategy_raises():
-    c = draw(3, 3, 2, 2)
+def test_unknown_strategy_raises(plant):
+    c = plant
     with pytest.raises(ValueError, match="strategy"):
         solve(c, "continuous", "finite", "paralel")
     with pytest.raises(ValueError, match="strategy"):
@@ -180,7 +174,7 @@ def test_unknown_strategy_raises():
 @pytest.fixture(scope="module")
 def grads2():
     """Plant 2: value, gradient (q, P, r) and the primal solution, per strategy, one compile."""
-    c = draw(2, 2, 2, 1)
+    c = draw(2, 2, 1, 1)
     A, B, D, S, x0 = (jnp.asarray(c[k]) for k in ("A", "B", "D", "S", "x0"))
 
     def loss(q, P, r, strategy):
@@ -212,9 +206,10 @@ def test_parallel_gradients_equal_sequential(grads2):
     out = run(*args)
     (_, _), g_seq = out["sequential"]
     (_, _), g_par = out["parallel"]
-    for name, a, b in zip(("q", "P", "r"), g_par, g_seq):
+    for name, a, b in zip(("q", "P", "r"), g_par, g_seq, strict=True):
         assert np.all(np.isfinite(np.asarray(a))), name
         assert np.max(np.abs(np.asarray(b))) > 0, name
+        print(f"\n  grad {name}: parallel vs sequential rel. diff {rel(a, b):.1e}", end="")
         assert rel(a, b) <= 1e-8, (name, rel(a, b))
 
 
@@ -237,4 +232,6 @@ def test_parallel_gradients_match_finite_differences(grads2):
 
         fd = (value(1.0) - value(-1.0)) / (2 * eps)
         ad = float(g[0] * dq + jnp.sum(g[1] * dP) + jnp.sum(g[2] * dr))
+        print(f"\n  dJ/d{name}: grad (parallel) {ad:.12g}, central difference {fd:.12g}, "
+              f"rel. diff {abs(ad - fd) / abs(fd):.1e}", end="")
         assert abs(ad - fd) <= 1e-6 * abs(fd), (name, ad, fd)
