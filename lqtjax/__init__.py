@@ -7,7 +7,16 @@ reverse/forward ``lax.scan`` passes, batched over references and differentiable.
 
 import importlib
 
-from lqtjax import are, baselines, laws, metrics, plotting, references, systems
+from lqtjax import (
+    _xla_flags,  # noqa: F401  (first: sets XLA_FLAGS before jax's backend starts)
+    are,
+    baselines,
+    laws,
+    metrics,
+    plotting,
+    references,
+    systems,
+)
 from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
 from lqtjax.discretize import zoh

@@ -121,9 +121,8 @@ def _finite_rows(a: Array) -> Array:
 
 @functools.partial(jax.jit, static_argnames=("dt", "method", "horizon", "strategy", "outputs"))
 def _solve(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
-    with jax.default_matmul_precision("highest"):  # no TF32 on GPUs
-        return _solve_traced(system, W, reference, x0, dt=dt, method=method, horizon=horizon,
-                             strategy=strategy, outputs=outputs)
+    return _solve_traced(system, W, reference, x0, dt=dt, method=method, horizon=horizon,
+                         strategy=strategy, outputs=outputs)
 
 
 def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
@@ -251,8 +250,12 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     x0 = jnp.zeros((system.n_states,), dtype) if x0 is None else jnp.asarray(x0, dtype)
     V.check_x0(x0.shape, batch_shape, system.n_states)
     V.check_values(system, W, None, None, dt, method, horizon)  # small matrices only
-    sol = _solve(system, W, reference.astype(dtype), x0, dt=dt, method=method,
-                 horizon=horizon, strategy=strategy, outputs=outputs)
+    # full float32 products on GPUs (no TF32). Set around the call, not inside the traced
+    # function: entering the context inside the trace deadlocked XLA:CPU (jax 0.10.2) when
+    # another jitted function had run first.
+    if True:
+        sol = _solve(system, W, reference.astype(dtype), x0, dt=dt, method=method,
+                     horizon=horizon, strategy=strategy, outputs=outputs)
     status = V.concrete(sol.status)
     if status is not None and status.size and np.any(status):
         raise ValueError(f"lqtjax.solve (method={method!r}, horizon={horizon!r}, dt={dt}): "

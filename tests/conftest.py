@@ -1,6 +1,14 @@
 """Tests run in float64 (float32 is checked explicitly where it matters)."""
 
-import jax
+import os
+
+# see lqtjax/__init__.py: XLA:CPU's concurrency-optimised scheduler deadlocked the solve; set
+# before jax starts its backend (also inherited by the CLI subprocesses and notebook kernels)
+_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+if _FLAG not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -26,6 +26,7 @@ import os
 import re
 from collections import Counter, defaultdict
 
+import jax
 import numpy as np
 import oracles as O
 import pytest
@@ -188,8 +189,15 @@ def metrics(pr):
     return {"rho_dt": rho * pr["dt"], "rho_f_dt": rho_f * pr["dt"]}
 
 
+_CLEAR_EVERY = 200  # compiled solves to keep: the long profile compiles thousands of them
+
+
 def classify(pr, method, horizon):
     """Run lqt.solve on the draw and return its record (class, errors, stiffness)."""
+    if len(RECORDS) % _CLEAR_EVERY == _CLEAR_EVERY - 1:
+        # every compiled executable keeps its code mapped: a long run exhausted the process's
+        # memory maps ("LLVM compilation error: Cannot allocate memory") after ~30 min
+        jax.clear_caches()
     rec = {"method": method, "horizon": horizon, "cfg": str(pr["cfg"]), "seed": pr["seed"],
            "qp": pr["qp"], "rkind": pr["rkind"], **metrics(pr)}
     pr.update(rec)
