@@ -250,10 +250,8 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     x0 = jnp.zeros((system.n_states,), dtype) if x0 is None else jnp.asarray(x0, dtype)
     V.check_x0(x0.shape, batch_shape, system.n_states)
     V.check_values(system, W, None, None, dt, method, horizon)  # small matrices only
-    # full float32 products on GPUs (no TF32). Set around the call, not inside the traced
-    # function: entering the context inside the trace deadlocked XLA:CPU (jax 0.10.2) when
-    # another jitted function had run first.
-    if True:
+    # full float32 products on GPUs (no TF32); set around the call so that it keys the compile
+    with jax.default_matmul_precision("highest"):
         sol = _solve(system, W, reference.astype(dtype), x0, dt=dt, method=method,
                      horizon=horizon, strategy=strategy, outputs=outputs)
     status = V.concrete(sol.status)
