@@ -28,6 +28,7 @@ import scipy.integrate
 import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
+from exact import foh_maps, zoh_np
 
 
 class OracleError(RuntimeError):
@@ -43,23 +44,13 @@ class Result:
 
 
 def zoh(A, B, dt):
-    """Ad, Bd by expm of [[A, B], [0, 0]] dt."""
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:n, :n], E[:n, n:]
+    """Ad, Bd by expm of [[A, B], [0, 0]] dt (one copy: tests/exact.py)."""
+    return zoh_np(A, B, dt)
 
 
 def foh(A, B, dt):
     """Exact step of z' = A z + B w for w linear on [0, dt]: z1 = Ad z0 + G0 w0 + G1 w1."""
-    n, m = B.shape
-    M = np.zeros((n + 2 * m, n + 2 * m))
-    M[:n, :n], M[:n, n:n + m] = A * dt, B * dt
-    M[n:n + m, n + m:] = np.eye(m)
-    E = scipy.linalg.expm(M)
-    Ad, Gb, Gc = E[:n, :n], E[:n, n:n + m], E[:n, n + m:]
-    return Ad, Gb - Gc, Gc
+    return foh_maps(A, B, dt)
 
 
 def hamiltonian(A, B, D, Q, P):
