@@ -224,7 +224,9 @@ def classify(pr, method, horizon):
     eu = ex = ec = 0.0
     for b, ref in enumerate(refs):
         ub = u[b, :-1] if method == "discrete" else u[b]
-        eu = max(eu, O.rel_err(ub, ref.u, FLOOR))
+        # u = -P^-1 B' λ: rounding in λ reaches u multiplied by |P^-1 B'|
+        u_gain = max(1.0, float(np.abs(np.linalg.solve(pr["P"], pr["B"].T)).max()))
+        eu = max(eu, O.rel_err(ub, ref.u, FLOOR * u_gain))
         ex = max(ex, O.rel_err(x[b], ref.x, FLOOR))
         ec = max(ec, abs(float(J[b]) - ref.cost) / (abs(ref.cost) + 1e-14))
     if horizon == "infinite":  # the constant Riccati solution is the stabilising ARE's
