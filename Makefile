@@ -8,10 +8,10 @@ PY     := $(VENV)/bin/python
 .PHONY: demo test reproduce bench clean fuzz
 
 # (re)build the environment whenever pyproject.toml changes
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.installed: pyproject.toml .ci/constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e ".[test]"
+	$(PY) -m pip install -q -c .ci/constraints.txt -e ".[test]"
 	touch $@
 
 demo: $(VENV)/.installed
