@@ -57,7 +57,7 @@ N_WAYPOINTS, SPEED, EXTENT = 6, 1.0, 0.5
 WATCHDOG_S = 900.0
 ALL_OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
 METHODS = ("continuous", "discrete")
-STRATEGIES = ("sequential", "parallel")
+STRATEGIES = ("sequential", "blocked", "parallel")
 
 
 # ----------------------------------------------------------------------------- helpers

@@ -8,6 +8,10 @@ Three recursions make a solve, all in the form a scheme's :class:`lqtjax.schemes
 - the trajectory ``x_{k+1} = Phi_k x_k + d_k`` forward from ``x_0`` (per reference).
 
 :class:`Sequential` runs them as ``lax.scan`` (N dependent steps: the least work, best on a CPU).
+:class:`Blocked` is the two-level form: blocks of ``L ~ sqrt(N)`` steps are composed by scans that
+run all ``K = N / L`` blocks side by side, a short scan of ``K`` steps links the blocks, and a
+last side-by-side scan fills every block in (``O(sqrt N)`` depth, about twice the work of
+sequential; one traced scan body per level, so it compiles like sequential).
 :class:`Parallel` runs them as ``lax.associative_scan`` (O(log N) depth: best on a GPU): the
 Riccati recursion by composing elements (Särkkä & García-Fernández, "Temporal parallelization of
 dynamic programming and linear quadratic control", IEEE TAC 2023), the affine recursions by
@@ -19,13 +23,15 @@ Adding a strategy means adding one class here with the three methods.
 
 from __future__ import annotations
 
+import math
+
 import jax
 import jax.numpy as jnp
 from jax import Array
 
 from lqtjax._affine import mm, spd_solve
 
-STRATEGIES = ("sequential", "parallel", "auto")
+STRATEGIES = ("sequential", "parallel", "blocked", "auto")
 
 
 def _sym(X):
@@ -143,6 +149,133 @@ class Parallel:
         return x
 
 
+def block_shape(n_steps: int) -> tuple[int, int]:
+    """``(L, K)``: block length ``ceil(sqrt(N))`` and block count ``ceil(N / L)`` (``K L >= N``)."""
+    L = max(1, math.isqrt(max(n_steps - 1, 0)) + 1)
+    return L, -(-n_steps // L)
+
+
+def _to_blocks(a, K: int, L: int):
+    """``(K L, ...) -> (L, K, ...)``: step l of every block side by side."""
+    return jnp.swapaxes(a.reshape((K, L, *a.shape[1:])), 0, 1)
+
+
+def _from_blocks(a):
+    """``(L, K, ...) -> (K L, ...)``."""
+    a = jnp.swapaxes(a, 0, 1)
+    return a.reshape((-1, *a.shape[2:]))
+
+
+def _pad_steps(Phi, v, total: int):
+    """Append identity maps and zero offsets up to ``total`` steps (they leave the value as is)."""
+    pad = total - Phi.shape[0]
+    if pad == 0:
+        return Phi, v
+    n = Phi.shape[-1]
+    eye = jnp.broadcast_to(jnp.eye(n, dtype=Phi.dtype), (pad, n, n))
+    return (jnp.concatenate([Phi, eye]),
+            jnp.concatenate([v, jnp.zeros((pad, *v.shape[1:]), v.dtype)]))
+
+
+def _apply_element(e, R):
+    """``J + A' R (I + C R)^-1 A``: the element ``e = (A, C, J)`` applied to a value ``R``."""
+    zero = jnp.zeros_like(R)
+    return _combine_elements(e, (zero, zero, R))[2]
+
+
+class Blocked:
+    """Two-level scans: ``O(sqrt N)`` sequential depth, blocks side by side (module docstring)."""
+
+    name = "blocked"
+
+    def riccati(self, element, R_final: Array, n_steps: int) -> Array:
+        # the element is the same at every step, so every full block composes to the same
+        # element E_L; the first block is extended backward past k = 0 to a full one (the
+        # extra values are computed and dropped: the recursion stays bounded there)
+        L, K = block_shape(n_steps)
+        n = R_final.shape[0]
+        C = element.Lc @ element.Lc.T
+        step = (element.A, C, element.J)
+        eye = jnp.eye(n, dtype=R_final.dtype)
+        zero = jnp.zeros((n, n), R_final.dtype)
+
+        def compose(E, _):  # E: the element of the later steps; prepend one step
+            return _combine_elements(step, E), None
+
+        E_L, _ = jax.lax.scan(compose, (eye, zero, zero), None, length=L)
+
+        def link(R_next, _):  # block ends, backward: R at the start of each block
+            R = _apply_element(E_L, R_next)
+            return R, R_next
+
+        _, ends = jax.lax.scan(link, R_final, None, length=K, reverse=True)  # (K, n, n)
+        fill_step = jax.vmap(riccati_step, in_axes=(None, 0))
+
+        def fill(R_next, _):
+            R = fill_step(element, R_next)
+            return R, R
+
+        _, R_blocks = jax.lax.scan(fill, ends, None, length=L, reverse=True)  # (L, K, n, n)
+        R_head = _from_blocks(R_blocks)[K * L - n_steps:]
+        return jnp.concatenate([R_head, R_final[None]], axis=0)
+
+    def backward(self, Phi: Array, c: Array, h_final: Array) -> Array:
+        N = Phi.shape[0]
+        L, K = block_shape(N)
+        P, cb = (_to_blocks(a, K, L) for a in _pad_steps(Phi, c, K * L))  # (L, K, n, ·)
+        n = Phi.shape[-1]
+
+        def compose(carry, xs):  # block maps h_start = M h_end + m, built backward
+            M, m = carry
+            Pl, cl = xs
+            return (mm(Pl, M), mm(Pl, m) + cl), None
+
+        eye = jnp.broadcast_to(jnp.eye(n, dtype=Phi.dtype), (K, n, n))
+        (M, m), _ = jax.lax.scan(compose, (eye, jnp.zeros_like(cb[0])), (P, cb), reverse=True)
+
+        def link(h_next, xs):
+            Mj, mj = xs
+            return mm(Mj, h_next) + mj, h_next
+
+        _, ends = jax.lax.scan(link, h_final, (M, m), reverse=True)  # (K, n, B): block ends
+
+        def fill(h_next, xs):
+            Pl, cl = xs
+            h = mm(Pl, h_next) + cl
+            return h, h
+
+        _, h_blocks = jax.lax.scan(fill, ends, (P, cb), reverse=True)
+        return jnp.concatenate([_from_blocks(h_blocks)[:N], h_final[None]], axis=0)
+
+    def forward(self, Phi: Array, d: Array, x0: Array) -> Array:
+        N = Phi.shape[0]
+        L, K = block_shape(N)
+        P, db = (_to_blocks(a, K, L) for a in _pad_steps(Phi, d, K * L))
+        n = Phi.shape[-1]
+
+        def compose(carry, xs):  # block maps x_end = M x_start + m
+            M, m = carry
+            Pl, dl = xs
+            return (mm(Pl, M), mm(Pl, m) + dl), None
+
+        eye = jnp.broadcast_to(jnp.eye(n, dtype=Phi.dtype), (K, n, n))
+        (M, m), _ = jax.lax.scan(compose, (eye, jnp.zeros_like(db[0])), (P, db))
+
+        def link(x, xs):
+            Mj, mj = xs
+            return mm(Mj, x) + mj, x
+
+        _, starts = jax.lax.scan(link, x0, (M, m))  # (K, n, B): block starts
+
+        def fill(x, xs):
+            Pl, dl = xs
+            x_next = mm(Pl, x) + dl
+            return x_next, x_next
+
+        _, x_blocks = jax.lax.scan(fill, starts, (P, db))
+        return jnp.concatenate([x0[None], _from_blocks(x_blocks)[:N]], axis=0)
+
+
 def choose(strategy: str):
     """The strategy object for ``strategy`` (``"auto"``: parallel on GPU/TPU, else sequential).
 
@@ -150,4 +283,4 @@ def choose(strategy: str):
     """
     if strategy == "auto":
         strategy = "sequential" if jax.default_backend() == "cpu" else "parallel"
-    return {"sequential": Sequential(), "parallel": Parallel()}[strategy]
+    return {"sequential": Sequential(), "parallel": Parallel(), "blocked": Blocked()}[strategy]

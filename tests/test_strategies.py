@@ -1,4 +1,5 @@
-"""strategy="parallel" (associative scans) gives "sequential"'s solution and its gradients.
+"""strategy="parallel" (associative scans) and "blocked" (two-level scans) give "sequential"'s
+solution and its gradients.
 
 Random coupled plants (seeded numpy): A = M - (max Re eig(M) + 1/2) I is Hurwitz, so (A, B) is
 stabilisable and (A, D'QD) detectable for any draw (infinite horizons well posed; checked with
@@ -16,6 +17,7 @@ under ``jit``; its entry value checks are then skipped, so every status is check
   P and the reference, parallel vs sequential and vs central finite differences, and the primal
   fields of that solve.
 
+N = 200 is not a square (blocked: L = 15, K = 14, so the padded steps are exercised).
 The error measure is ``max|a - b| / max|b|`` over the whole field.
 """
 
@@ -32,6 +34,7 @@ METHODS = ("continuous", "discrete")
 HORIZONS = ("finite", "infinite", "infinite_paper")
 FIELDS = ("x", "u", "h", "R", "G", "cost")
 TOL64 = 1e-10
+ALT = ("parallel", "blocked")  # each compared with sequential
 TOL32 = 1e-5  # float32 parallel vs float32 sequential
 # float32 parallel vs float64 sequential: the float32 solution's own error, eps = 1.2e-7 times
 # the conditioning of the recursions. Measured (the table test_parallel_equals_sequential_float32
@@ -100,7 +103,7 @@ def sols64(plant):
     @jax.jit
     def run(c):
         out = {f"{m}/{h}/{s}": solve(c, m, h, s)
-               for m in METHODS for h in HORIZONS for s in ("sequential", "parallel")}
+               for m in METHODS for h in HORIZONS for s in ("sequential", *ALT)}
         out["continuous/finite/auto"] = solve(c, "continuous", "finite", "auto")
         return out
 
@@ -116,7 +119,7 @@ def sols32(plant):
     @jax.jit
     def run(c):
         return {f"{m}/{h}/{s}": solve(c, m, h, s)
-                for m, h in F32_CASES for s in ("sequential", "parallel")}
+                for m, h in F32_CASES for s in ("sequential", *ALT)}
 
     sols = run(cast(plant, jnp.float32))
     check_status(sols)
@@ -125,25 +128,27 @@ def sols32(plant):
     return sols
 
 
+@pytest.mark.parametrize("strategy", ALT)
 @pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("horizon", HORIZONS)
-def test_parallel_equals_sequential_float64(sols64, method, horizon):
-    seq, par = sols64[f"{method}/{horizon}/sequential"], sols64[f"{method}/{horizon}/parallel"]
+def test_parallel_equals_sequential_float64(sols64, method, horizon, strategy):
+    seq, par = sols64[f"{method}/{horizon}/sequential"], sols64[f"{method}/{horizon}/{strategy}"]
     errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
     assert max(errs.values()) <= TOL64, errs
     # the two really are different computations (not the same program twice)
     assert errs["x"] > 0 or errs["h"] > 0, errs
 
 
-def test_parallel_equals_sequential_float32(sols32, sols64):
+@pytest.mark.parametrize("strategy", ALT)
+def test_parallel_equals_sequential_float32(sols32, sols64, strategy):
     table = []
     for m, h in F32_CASES:
-        seq32, par32 = sols32[f"{m}/{h}/sequential"], sols32[f"{m}/{h}/parallel"]
+        seq32, par32 = sols32[f"{m}/{h}/sequential"], sols32[f"{m}/{h}/{strategy}"]
         seq64 = sols64[f"{m}/{h}/sequential"]
         e32 = {f: rel(getattr(par32, f), getattr(seq32, f)) for f in FIELDS}
         e64 = {f: rel(getattr(par32, f), getattr(seq64, f)) for f in FIELDS}
         table.append((m, h, e32, e64))
-    print("\nfloat32 parallel, max rel. error over x,u,h,R,G,cost: vs float32 sequential | vs "
+    print(f"\nfloat32 {strategy}, max rel. error over x,u,h,R,G,cost: vs float32 sequential | vs "
           "float64 sequential")
     for m, h, e32, e64 in table:
         print(f"  {m:10s} {h:8s} {max(e32.values()):9.2e} | {max(e64.values()):9.2e}")
@@ -185,31 +190,33 @@ def grads2():
     @jax.jit
     def run(q, P, r):
         return {s: jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True)(q, P, r, s)
-                for s in ("sequential", "parallel")}
+                for s in ("sequential", *ALT)}
 
     q0, P0, r0 = jnp.asarray(7.0), jnp.asarray(c["P"]), jnp.asarray(c["r"])
     return run, (q0, P0, r0)
 
 
-def test_parallel_primal_equals_sequential_n2(grads2):
+@pytest.mark.parametrize("strategy", ALT)
+def test_parallel_primal_equals_sequential_n2(grads2, strategy):
     run, args = grads2
     out = run(*args)
     (_, seq), _ = out["sequential"]
-    (_, par), _ = out["parallel"]
+    (_, par), _ = out[strategy]
     check_status({"seq": seq, "par": par})
     errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
     assert max(errs.values()) <= TOL64, errs
 
 
-def test_parallel_gradients_equal_sequential(grads2):
+@pytest.mark.parametrize("strategy", ALT)
+def test_parallel_gradients_equal_sequential(grads2, strategy):
     run, args = grads2
     out = run(*args)
     (_, _), g_seq = out["sequential"]
-    (_, _), g_par = out["parallel"]
+    (_, _), g_par = out[strategy]
     for name, a, b in zip(("q", "P", "r"), g_par, g_seq, strict=True):
         assert np.all(np.isfinite(np.asarray(a))), name
         assert np.max(np.abs(np.asarray(b))) > 0, name
-        print(f"\n  grad {name}: parallel vs sequential rel. diff {rel(a, b):.1e}", end="")
+        print(f"\n  grad {name}: {strategy} vs sequential rel. diff {rel(a, b):.1e}", end="")
         assert rel(a, b) <= 1e-8, (name, rel(a, b))
 
 
@@ -235,3 +242,12 @@ def test_parallel_gradients_match_finite_differences(grads2):
         print(f"\n  dJ/d{name}: grad (parallel) {ad:.12g}, central difference {fd:.12g}, "
               f"rel. diff {abs(ad - fd) / abs(fd):.1e}", end="")
         assert abs(ad - fd) <= 1e-6 * abs(fd), (name, ad, fd)
+
+
+@pytest.mark.parametrize("n_steps", [1, 2, 3, 4, 15, 16, 17, 4000, 100_000])
+def test_block_shape_covers_the_horizon(n_steps):
+    from lqtjax.strategies import block_shape
+
+    L, K = block_shape(n_steps)
+    assert K * L >= n_steps > (K - 1) * L
+    assert L == max(1, int(np.ceil(np.sqrt(n_steps))))
