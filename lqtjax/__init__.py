@@ -11,6 +11,7 @@ from lqtjax import (
     _xla_flags,  # noqa: F401  (first: sets XLA_FLAGS before jax's backend starts)
     are,
     baselines,
+    batch,
     laws,
     metrics,
     plotting,
@@ -49,6 +50,7 @@ __all__ = [
     "Weights",
     "are",
     "baselines",
+    "batch",
     "check",
     "feedforward",
     "laws",

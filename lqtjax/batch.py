@@ -151,6 +151,31 @@ def plan_chunks(batch: int, bytes_per_reference: int, memory_budget: float, *,
     return ChunkPlan(chunk, -(-batch // chunk))
 
 
+def solve_memory(samples: int, n: int, m: int, p: int, itemsize: int,
+                 method: str = "continuous") -> tuple[int, int]:
+    """Estimated memory [bytes] of ``lqt.solve`` on a chunk: ``(fixed_bytes,
+    bytes_per_reference)`` for :func:`plan_chunks`.
+
+    The calibration of the CLI's estimate (peak RSS of the XLA CPU backend, float32 and
+    float64, p = 2 and 4, B = 1 and 64, N = 1e5 and 5e5): per time step about 80 n^2 numbers
+    shared by the chunk for ``"continuous"`` (Riccati solution and midpoints, gains, step maps)
+    and 40 n^2 for ``"discrete"``; per reference and step 4 (2n + m + p) numbers (x, h, u, y and
+    their batch-last copies) and two float64 copies of the reference; a safety factor of 1.5.
+
+    Args:
+        samples: N + 1. n, m, p: states, inputs, outputs of the plant. itemsize: 4 or 8.
+    """
+    for value, what in ((samples, "samples"), (n, "n"), (m, "m"), (p, "p"),
+                        (itemsize, "itemsize")):
+        _positive_int(value, what)
+    if method not in ("continuous", "discrete"):
+        raise ValueError(f"method must be 'continuous' or 'discrete', got {method!r}")
+    per_step = (80 if method == "continuous" else 40) * n * n
+    fixed = 1.5 * samples * per_step * itemsize
+    per_reference = 1.5 * samples * (4 * (2 * n + m + p) * itemsize + 2 * p * 8)
+    return math.ceil(fixed), math.ceil(per_reference)
+
+
 # --- the input digest ------------------------------------------------------------------------
 
 

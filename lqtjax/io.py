@@ -62,6 +62,13 @@ def _signals_deferred():
             _exit(*_pending)
 
 
+def signals_deferred():
+    """A block that SIGINT and SIGTERM wait for (under :func:`exit_on_signals`): a signal that
+    comes inside it takes effect when the block ends. For book-keeping that must not be split,
+    e.g. publishing a file and the manifest that lists it (:mod:`lqtjax.batch`)."""
+    return _signals_deferred()
+
+
 def _exit(code: int, message: str) -> None:
     global _critical, _pending
     _critical, _pending = _critical + 1, None  # a second signal now only waits for os._exit

@@ -95,6 +95,21 @@ def test_plan_chunks_refuses_what_cannot_fit():
             batch.plan_chunks(**args)
 
 
+@pytest.mark.parametrize("method", ["continuous", "discrete"])
+def test_solve_memory_is_the_cli_estimate(method):
+    from lqtjax import cli
+
+    if not hasattr(cli, "solve_memory_bytes"):
+        pytest.skip("the CLI has no estimate of its own any more")
+    for samples, n, m, p, itemsize in ((1001, 4, 2, 2, 8), (50001, 12, 6, 6, 4)):
+        fixed, per_ref = batch.solve_memory(samples, n, m, p, itemsize, method)
+        for b in (1, 7, 300):
+            want = cli.solve_memory_bytes(b, samples, n, m, p, itemsize, method)
+            assert 0 <= fixed + b * per_ref - want <= 2 + b  # ceil on each part, int() on one
+    with pytest.raises(ValueError, match="method"):
+        batch.solve_memory(11, 2, 1, 1, 8, "rk4")
+
+
 # --- chunked runs ----------------------------------------------------------------------------
 
 
