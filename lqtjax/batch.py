@@ -36,9 +36,11 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import io as pyio
 import json
 import math
 import re
+import shutil
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -431,20 +433,11 @@ def run_chunks(solve_chunk: Callable[..., Mapping[str, Any]], references, out_di
     name = _manifest_name(index, count)
     with _lock(out_dir, name):
         old = _read_manifests(out_dir)
+        if count == 1:
+            _remove_stale_temporaries(out_dir / CHUNKS)
         if old and resume:
-            view = _merge(out_dir, old)
-            if view["digest"] != digest or view["batch"] != batch:
-                raise ValueError(
-                    f"{out_dir}: holds the results of a different input (digest "
-                    f"{view['digest'][:12]}, this input {digest[:12]}): use a new out_dir "
-                    "(--out), or start afresh with resume=False (--no-resume)")
-            if view["chunk_size"] > chunk_size:
-                raise ValueError(
-                    f"{out_dir}: was cut into chunks of {view['chunk_size']} references, more "
-                    f"than the {chunk_size} now planned: resume with a budget that holds "
-                    f"{view['chunk_size']}, or start afresh with resume=False (--no-resume)")
-            chunk_size, outputs = view["chunk_size"], view["outputs"]
-            done = _verified(out_dir, view["candidates"])
+            chunk_size, outputs, done = _resumable(out_dir, old, digest, batch, chunk_size,
+                                                   index, count)
         else:
             outputs, done = {}, {}
         n_chunks = -(-batch // chunk_size)
@@ -463,6 +456,32 @@ def run_chunks(solve_chunk: Callable[..., Mapping[str, Any]], references, out_di
                         shared=tuple(shared), devices=devices if shard else None,
                         progress=progress)
     return _as_manifest(out_dir, _merge(out_dir, _read_manifests(out_dir)), computed)
+
+
+def _resumable(out_dir: Path, old: dict, digest: str, batch: int, chunk_size: int,
+               index: int, count: int):
+    """``(chunk_size, outputs, {i: entry})`` of the earlier run to resume: its chunk size and
+    outputs, and this process's chunks whose files are intact; ``ValueError`` if it cannot be
+    resumed."""
+    view = _merge(out_dir, old)
+    if view["digest"] != digest or view["batch"] != batch:
+        raise ValueError(
+            f"{out_dir}: holds the results of a different input (digest {view['digest'][:12]}, "
+            f"this input {digest[:12]}): use a new out_dir (--out), or start afresh with "
+            "resume=False (--no-resume)")
+    if view["chunk_size"] > chunk_size:
+        raise ValueError(
+            f"{out_dir}: was cut into chunks of {view['chunk_size']} references, more than the "
+            f"{chunk_size} now planned: resume with a budget that holds {view['chunk_size']}, "
+            "or start afresh with resume=False (--no-resume)")
+    mine = {i: c for i, c in view["candidates"].items() if i % count == index}
+    return view["chunk_size"], view["outputs"], _verified(out_dir, mine)
+
+
+def _remove_stale_temporaries(chunk_dir: Path) -> None:
+    """The staging folders a killed run (SIGKILL) left behind; only one writer is here."""
+    for path in chunk_dir.glob(".lqtjax-*.tmp"):
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _process(index, count) -> tuple[int, int]:
@@ -492,11 +511,14 @@ def _verified(out_dir: Path, candidates: dict[int, list[dict]]) -> dict[int, dic
     return good
 
 
-def _intact(out_dir: Path, entries) -> dict | None:
+def _intact(out_dir: Path, entries, keep: list | None = None) -> dict | None:
+    """The first entry whose file has its recorded sha256 (its bytes appended to ``keep``)."""
     for entry in entries:
-        path = out_dir / entry["file"]
         with contextlib.suppress(OSError):
-            if path.is_file() and _sha256(path) == entry["sha256"]:
+            data = (out_dir / entry["file"]).read_bytes()
+            if hashlib.sha256(data).hexdigest() == entry["sha256"]:
+                if keep is not None:
+                    keep.append(data)
                 return entry
     return None
 
@@ -597,12 +619,13 @@ def load_results(out_dir, names: Sequence[str] | None = None) -> dict[str, np.nd
     out = {k: np.empty((m.batch, *m.outputs[k][0]), np.dtype(m.outputs[k][1]))
            for k in names if k not in m.shared}
     for i in m.done:
-        entry = _intact(out_dir, view["candidates"][i])
+        data: list[bytes] = []
+        entry = _intact(out_dir, view["candidates"][i], data)
         if entry is None:
             path = out_dir / view["candidates"][i][0]["file"]
             raise ValueError(f"{path}: missing or damaged (sha256 differs from the manifest): "
                              "run it again to recompute the chunk")
-        with np.load(out_dir / entry["file"], allow_pickle=False) as chunk:
+        with np.load(pyio.BytesIO(data[0]), allow_pickle=False) as chunk:
             for k in names:
                 if k not in m.shared:
                     out[k][entry["start"]:entry["stop"]] = chunk[k]

@@ -186,11 +186,14 @@ def test_damaged_or_missing_chunks_are_redone(tmp_path):
     data[len(data) // 2] ^= 0xFF
     (chunks / "chunk_00001.npz").write_bytes(bytes(data))
     (chunks / "chunk_00002.npz").unlink()
+    (chunks / ".lqtjax-killed.tmp").mkdir()  # what a SIGKILL mid-write leaves
+    (chunks / ".lqtjax-killed.tmp" / "chunk_00002.npz").write_bytes(b"half")
     with pytest.raises(ValueError, match=r"chunk_00001.npz: missing or damaged"):
         batch.load_results(tmp_path)
     calls = []
     m = batch.run_chunks(_toy(calls), refs, tmp_path, chunk_size=4, metadata={}, extras=(x0,))
     assert m.computed == (1, 2) and len(calls) == 2 and m.complete
+    assert _no_temporaries(tmp_path)
     now = (chunks / "chunk_00000.npz").stat()
     assert (now.st_ino, now.st_mtime_ns) == (kept.st_ino, kept.st_mtime_ns)
     out = batch.load_results(tmp_path)
