@@ -233,6 +233,17 @@ def test_processes_split_the_chunks_and_join(tmp_path):
     assert m.computed == () and m.complete
 
 
+def test_a_second_writer_is_refused(tmp_path):
+    fcntl = pytest.importorskip("fcntl")
+    refs, x0 = _references(b=3), np.zeros((3, 4))
+    with open(tmp_path / ".manifest.json.lock", "a") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running run_chunks holds it
+        with pytest.raises(ValueError, match=r"another run is writing manifest\.json"):
+            batch.run_chunks(_toy(), refs, tmp_path, chunk_size=2, metadata={}, extras=(x0,))
+    m = batch.run_chunks(_toy(), refs, tmp_path, chunk_size=2, metadata={}, extras=(x0,))
+    assert m.complete
+
+
 def test_bad_arguments(tmp_path):
     refs, x0 = _references(b=3), np.zeros((3, 4))
     with pytest.raises(ValueError, match=r"extras\[0\].*3 references.*\(2, 4\)"):
