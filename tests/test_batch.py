@@ -203,8 +203,12 @@ def test_damaged_or_missing_chunks_are_redone(tmp_path):
 
 
 def test_chunk_size_on_resume(tmp_path):
+    """Also: a memory-mapped input has the digest of the same array in memory."""
     refs, x0 = _references(), np.zeros((B, 4))
-    batch.run_chunks(_toy(), refs, tmp_path, chunk_size=4, metadata={}, extras=(x0,))
+    np.save(tmp_path / "refs.npy", refs)
+    mapped = np.load(tmp_path / "refs.npy", mmap_mode="r")
+    assert batch.input_digest(mapped, {}, (x0,)) == batch.input_digest(refs, {}, (x0,))
+    batch.run_chunks(_toy(), mapped, tmp_path, chunk_size=4, metadata={}, extras=(x0,))
     (tmp_path / "chunks" / "chunk_00002.npz").unlink()
     with pytest.raises(ValueError, match=r"chunks of 4 references, more than the 3"):
         batch.run_chunks(_toy(), refs, tmp_path, chunk_size=3, metadata={}, extras=(x0,))
