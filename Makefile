@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: demo test reproduce bench clean fuzz
+.PHONY: demo test reproduce bench clean fuzz fuzz-parallel
 
 # (re)build the environment whenever pyproject.toml changes
 $(VENV)/.installed: pyproject.toml .ci/constraints.txt
@@ -36,3 +36,14 @@ fuzz: $(VENV)/.installed
 	mkdir -p results
 	LQTJAX_FUZZ=long LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_REPORT=results/fuzz_report.json \
 		$(PY) -m pytest -q -s -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary"
+
+# the same long profile split over FUZZ_JOBS processes (one shard each, own seeds), then merged
+FUZZ_JOBS ?= $(shell nproc)
+fuzz-parallel: $(VENV)/.installed
+	mkdir -p results/fuzz
+	seq 0 $$(($(FUZZ_JOBS) - 1)) | xargs -P $(FUZZ_JOBS) -I{} env LQTJAX_FUZZ=long \
+		LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_SHARD={}/$(FUZZ_JOBS) \
+		LQTJAX_FUZZ_REPORT=results/fuzz/shard-{}.json \
+		$(PY) -m pytest -q -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary" \
+		> results/fuzz/log.txt 2>&1 || true
+	$(PY) tests/fuzz_merge.py results/fuzz_report.json results/fuzz/shard-*.json

@@ -26,6 +26,7 @@ import os
 import re
 from collections import Counter, defaultdict
 
+import hypothesis
 import jax
 import numpy as np
 import oracles as O
@@ -40,6 +41,10 @@ pytestmark = pytest.mark.fuzz
 PROFILE = os.environ.get("LQTJAX_FUZZ", "fast")
 COLLECT = os.environ.get("LQTJAX_FUZZ_COLLECT", "") not in ("", "0")
 TERMINAL = os.environ.get("LQTJAX_FUZZ_TERMINAL", "steady")  # "zero": pre-fix h_N = 0
+# "i/k": shard i of k (0-based) runs 1/k of the profile's examples, drawn with its own seed from
+# every k-th (shape, N, dt) configuration (so each process compiles only its own shapes): k
+# processes (`make fuzz-parallel`) cover the long profile; each writes its own report
+SHARD = os.environ.get("LQTJAX_FUZZ_SHARD", "")
 BATCH = 2  # references per solve (one compile, one Riccati pass, BATCH oracle solves)
 
 # examples per (method, horizon) test; totals: fast 70 discrete / 20 continuous
@@ -53,6 +58,9 @@ _FAST_CONFIGS = [((1, 1, 1), 20, 1e-3), ((2, 1, 1), 30, 1e-2), ((3, 2, 2), 40, 5
 _LONG_CONFIGS = [(s, N, dt) for s in [(1, 1, 1), (2, 1, 1), (3, 2, 2), (4, 2, 1), (6, 3, 3)]
                  for N in (10, 100, 400) for dt in (1e-4, 1e-3, 1e-2, 5e-2)]
 CONFIGS = _FAST_CONFIGS if PROFILE == "fast" else _LONG_CONFIGS
+if SHARD:
+    _i, _k = (int(v) for v in SHARD.split("/"))
+    CONFIGS = CONFIGS[_i % len(CONFIGS)::_k] or CONFIGS[_i % len(CONFIGS):][:1]
 
 TOL = {"discrete": 1e-8, "continuous": 1e-8}  # relative (max-norm) on u, x and |J|
 # Absolute floor of the relative errors: a control that is zero (Q = S = 0) is matched by any
@@ -255,14 +263,32 @@ def _check(rec, pr=None):
         assert rec["class"] not in BAD, rec
 
 
-def _fuzz_settings(method):
-    return settings(max_examples=EXAMPLES[method],
-                    suppress_health_check=list(HealthCheck), deadline=None)
+def _shard() -> tuple[int, int] | None:
+    if not SHARD:
+        return None
+    i, k = (int(v) for v in SHARD.split("/"))
+    if not 0 <= i < k:
+        raise ValueError(f"LQTJAX_FUZZ_SHARD must be 'i/k' with 0 <= i < k, got {SHARD!r}")
+    return i, k
+
+
+def _fuzz(method, test_id: int):
+    """The settings (and, for a shard, the seed) of one fuzz test."""
+    shard = _shard()
+    count = EXAMPLES[method] if shard is None else -(-EXAMPLES[method] // shard[1])
+    common = settings(max_examples=count, suppress_health_check=list(HealthCheck),
+                      deadline=None, **({} if shard is None else {"derandomize": False}))
+
+    def wrap(fn):
+        fn = common(fn)
+        return fn if shard is None else hypothesis.seed(1_000_003 * test_id + shard[0])(fn)
+
+    return wrap
 
 
 @pytest.mark.parametrize("horizon", ["finite", "infinite"])
 def test_fuzz_discrete(horizon):
-    @_fuzz_settings("discrete")
+    @_fuzz("discrete", 0 if horizon == "finite" else 1)
     @given(pr=problems(horizon))
     def run(pr):
         if horizon == "infinite" and not valid_infinite(pr, "discrete"):
@@ -274,7 +300,7 @@ def test_fuzz_discrete(horizon):
 
 @pytest.mark.parametrize("horizon", ["finite", "infinite"])
 def test_fuzz_continuous(horizon):
-    @_fuzz_settings("continuous")
+    @_fuzz("continuous", 2 if horizon == "finite" else 3)
     @given(pr=problems(horizon))
     def run(pr):
         if horizon == "infinite" and not valid_infinite(pr, "continuous"):
@@ -436,9 +462,11 @@ def summarise(records):
 def test_zz_fuzz_summary():
     """Print (and with LQTJAX_FUZZ_REPORT, write) the summary; in collect mode fail on BAD."""
     summary = summarise(RECORDS)
-    report = {"profile": PROFILE, "terminal": TERMINAL, "batch": BATCH, "tol": TOL,
-              "examples": len(RECORDS), "summary": summary,
+    report = {"profile": PROFILE, "shard": SHARD or None, "terminal": TERMINAL, "batch": BATCH,
+              "tol": TOL, "examples": len(RECORDS), "summary": summary,
               "justified_rejections": [j[3] for j in JUSTIFIED_REJECTIONS]}
+    if SHARD:  # every record, for tests/fuzz_merge.py
+        report["records"] = RECORDS
     path = os.environ.get("LQTJAX_FUZZ_REPORT")
     if path:
         os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
