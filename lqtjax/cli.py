@@ -1,7 +1,9 @@
 """The ``lqtjax`` command line and its file formats.
 
-``lqtjax generate``   solve a batch of references (a built-in §5 batch, or an ``.npz`` file) and
-                      write ``trajectories.npz`` plus a PNG preview.
+``lqtjax generate``   solve a batch of references (the built-in §5 batch, timed waypoints in
+                      CSV/JSON/NPZ, or dense references in an ``.npz``) and write
+                      ``trajectories.npz``, ``metadata.json``, PNG previews and per-path
+                      exports (formats: :mod:`lqtjax.formats`).
 ``lqtjax reproduce``  run the paper reproduction (``experiments/reproduce_paper.py``, on the
                       linear models) and its MJX counterpart (``experiments/mjx_paper.py``).
 
@@ -23,6 +25,7 @@ import os
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -34,7 +37,7 @@ PREVIEW_REFERENCES = 4
 PREVIEW_AXES = 8
 GiB = 2**30
 EXIT_ERROR, EXIT_INTERRUPTED = 2, 130  # and 143 on SIGTERM (lqtjax.io.exit_on_signals)
-OUTPUTS = ("trajectories.npz", "preview.png")
+OUTPUTS = ("trajectories.npz", "metadata.json", "preview.png", "overview.png")
 
 
 def builtin_references(dt: float = DEFAULT_DT):
@@ -141,25 +144,32 @@ def check_x0(x0, batch: tuple, n: int, where: str) -> np.ndarray:
     return _real(x0, f"{where}: 'x0'")
 
 
-def load_references(path):
+def load_references(path, data: dict | None = None, *, check_x0_states: bool = True):
     """Read and check ``reference (..., N+1, p)`` and the optional ``dt``, ``x0`` of an ``.npz``.
 
+    Args:
+        path: the file. data: its arrays, if already read.
+        check_x0_states: check ``x0`` against the double integrator of ``p`` axes (``n = 2p``
+            states); otherwise only that it is real and finite (the caller knows ``n``).
+
     Returns:
-        ``(reference float64, dt or None, x0 or None)``; ``x0`` is checked against the double
-        integrator of ``p`` axes (``n = 2p`` states).
+        ``(reference float64, dt or None, x0 or None)``.
 
     Raises:
         ValueError: naming the file and what is wrong with it.
     """
     path = Path(path)
     where = f"--input {path}"
-    data = _read_npz(path)
+    data = _read_npz(path) if data is None else data
     if "reference" not in data:
         raise ValueError(f"{where}: needs an array named 'reference' of shape (..., N+1, p); "
                          f"found {sorted(data)}")
     ref = check_reference(data["reference"], where)
     dt = check_dt(data["dt"], f"{where}: 'dt'") if "dt" in data else None
-    x0 = check_x0(data["x0"], ref.shape[:-2], 2 * ref.shape[-1], where) if "x0" in data else None
+    x0 = data.get("x0")
+    if x0 is not None:
+        x0 = (check_x0(x0, ref.shape[:-2], 2 * ref.shape[-1], where) if check_x0_states
+              else _real(np.asarray(x0), f"{where}: 'x0'"))
     return ref, dt, x0
 
 
@@ -230,22 +240,31 @@ def check_out(out: Path) -> None:
     for name in OUTPUTS:
         if (out / name).exists() and not (out / name).is_file():
             raise ValueError(f"--out {out}: {out / name} exists and is not a file")
+    for name in ("paths", "ros"):  # the per-path exports
+        if (out / name).exists() and not (out / name).is_dir():
+            raise ValueError(f"--out {out}: {out / name} exists and is not a folder")
 
 
 def _check_options(args) -> None:
-    for name, low, strict in (("q", 0.0, False), ("p", 0.0, True), ("s", 0.0, False)):
-        v = getattr(args, name)
-        if not math.isfinite(v) or v < low or (strict and v == low):
-            raise ValueError(f"--{name} must be a finite number {'>' if strict else '>='} {low:g}, "
-                             f"got {v}")
+    """The options that need no input: weights (their count is checked later), times."""
+    from lqtjax.pipeline import per_axis
+
+    for name in ("q", "p", "s"):
+        text = getattr(args, name)
+        per_axis(text, len(str(text).split(",")), f"--{name}", positive=name == "p")
     if args.dt is not None:
         check_dt(args.dt, "--dt")
+    for name in ("speed", "dwell", "hold"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and (v > 0 if name == "speed" else v >= 0)):
+            raise ValueError(f"--{name} must be a finite number {'>' if name == 'speed' else '>='}"
+                             f" 0, got {v}")
 
 
 # --- preview ---------------------------------------------------------------------------------
 
 
-def plot_preview(t, y, reference, path, *, title: str) -> str:
+def plot_overview(t, y, reference, path, *, title: str) -> str:
     """The first few responses (solid) and references (dashed); returns what was drawn.
 
     ``p == 2``: the xy paths (:func:`lqtjax.plotting.plot_xy_paths`); any other ``p``: each axis
@@ -274,66 +293,244 @@ def plot_preview(t, y, reference, path, *, title: str) -> str:
     return f"each axis against time ({rows} of {p} axes)"
 
 
+def plot_preview(point, t, reference, path, *, names: dict, units: dict, title: str) -> str:
+    """The first path: position, velocity, acceleration and control against time
+    (:func:`lqtjax.plotting.plot_path_preview`); returns what was drawn."""
+    from lqtjax import plotting
+
+    plotting.plot_path_preview(t, point.position, point.velocity, point.acceleration, point.u,
+                               path, reference=reference, axes=names["axes"],
+                               inputs=names["inputs"], units=units, title=title)
+    return "position, velocity, acceleration and control of the first path"
+
+
 # --- generate --------------------------------------------------------------------------------
+
+EXPORTS = ("npz", "csv", "json", "ros")
+
+
+class Inputs(NamedTuple):
+    """What ``generate`` solves: ``reference (..., N+1, p)`` float64 and its description."""
+
+    reference: np.ndarray
+    mask: np.ndarray  # (..., N+1) bool
+    length: np.ndarray  # (...) int
+    dt: float
+    x0: np.ndarray | None
+    path_ids: list[str]  # one per reference (flattened batch order)
+    axes: list[str]
+    source: dict
+
+
+def _waypoint_inputs(path: Path, suffix: str, args, data=None) -> Inputs:
+    from lqtjax import formats, waypoints
+
+    read = {".csv": formats.read_csv, ".json": formats.read_json}.get(suffix)
+    table = read(path) if read else formats.read_npz_waypoints(path, data)
+    if table.timed and args.speed is not None:
+        raise ValueError(f"--input {path}: has time stamps (a 't' column) and --speed was given: "
+                         "use one of them (drop the column, or --speed)")
+    if not table.timed and args.speed is None:
+        raise ValueError(f"--input {path}: has no time stamps (no 't' column): pass --speed "
+                         "(units per second) to time the paths by their lengths")
+    dt = args.dt if args.dt is not None else DEFAULT_DT
+    batch = waypoints.references(table.paths, dt, speed=args.speed, dwell=args.dwell,
+                                 hold=args.hold)
+    source = {"path": str(path), "format": suffix.lstrip(".") + " waypoints", "paths":
+              len(table.paths), "waypoints": sum(len(p.points) for p in table.paths),
+              "timing": "time stamps" if table.timed else f"speed {args.speed:g}",
+              "dwell": args.dwell, "hold": args.hold}
+    return Inputs(batch.reference, batch.mask, batch.length, dt, None, table.path_ids,
+                  table.axes, source)
+
+
+def read_inputs(args) -> Inputs:
+    """The references of ``--input`` (dense ``.npz``, or waypoints in CSV/JSON/NPZ) or the
+    built-in batch; ``ValueError`` naming the file, row and column on bad input."""
+    from lqtjax import formats
+
+    if args.input is None:
+        dt = args.dt if args.dt is not None else DEFAULT_DT
+        ref = np.asarray(builtin_references(dt), np.float64)
+        source = {"path": None, "format": "built-in §5 batch (lines + circular arcs, unit speed)"}
+        return Inputs(ref, np.ones(ref.shape[:-1], bool), np.full(ref.shape[0], ref.shape[1]),
+                      dt, None, [str(b) for b in range(ref.shape[0])], ["x", "y"], source)
+    path = Path(args.input)
+    suffix = path.suffix.lower()
+    if suffix not in (".npz", ".csv", ".json"):
+        hint = " (an .npy holds one array: np.savez(FILE, reference=..., dt=...))" if \
+            suffix == ".npy" else ""
+        raise ValueError(f"--input {path}: unknown format {suffix or '(no suffix)'!r}: expected "
+                         ".csv or .json (waypoints), or .npz (waypoints or dense 'reference')"
+                         + hint)
+    if suffix != ".npz" and not path.is_file():
+        raise ValueError(f"--input {path}: no such file")
+    if suffix == ".npz":
+        data = _read_npz(path)
+        if "reference" not in data and "points" in data:
+            inputs = _waypoint_inputs(path, suffix, args, data)
+        else:
+            inputs = _dense_inputs(path, args, data)
+    else:
+        inputs = _waypoint_inputs(path, suffix, args)
+    inputs.source["sha256"] = formats.sha256(path)
+    return inputs
+
+
+def _dense_inputs(path: Path, args, data: dict) -> Inputs:
+    ref, file_dt, x0 = load_references(path, data, check_x0_states=False)
+    dt = args.dt if args.dt is not None else file_dt
+    if dt is None:
+        raise ValueError(f"--input {path}: has no 'dt': pass --dt")
+    *batch, samples, p = ref.shape
+    axes = [str(a) for a in data["axes"]] if "axes" in data else [f"q{i}" for i in range(p)]
+    if len(axes) != p:
+        raise ValueError(f"--input {path}: 'axes' has {len(axes)} names for p = {p}")
+    length = np.full(tuple(batch), samples)
+    source = {"path": str(path), "format": "npz dense references"}
+    return Inputs(ref, np.ones(ref.shape[:-1], bool), length, dt, x0,
+                  [str(b) for b in range(math.prod(batch))], axes, source)
+
+
+def _weights(args, p: int, m: int) -> dict:
+    from lqtjax.pipeline import per_axis
+
+    return {"q": per_axis(args.q, p, "--q"), "p": per_axis(args.p, m, "--p", positive=True),
+            "s": per_axis(args.s, p, "--s")}
+
+
+def _safe_names(ids: list[str]) -> list[str]:
+    safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in i).strip(".") or "path"
+            for i in ids]
+    if len(set(safe)) < len(safe):
+        return [f"{b:04d}_{s}" for b, s in enumerate(safe)]
+    return safe
+
+
+def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, inputs) -> dict:
+    """Per-path files: ``paths/<id>.csv|json`` and ``ros/<id>.csv``, all-or-nothing per folder."""
+    from lqtjax import formats
+
+    written = {}
+    files_ = _safe_names(inputs.path_ids)
+    for kind in ("csv", "json", "ros"):
+        if kind not in formats_:
+            continue
+        folder = out / ("ros" if kind == "ros" else "paths")
+        with AtomicFiles(folder) as files:
+            for b, name in enumerate(files_):
+                end = int(arrays["length"][b])
+                suffix = ".json" if kind == "json" else ".csv"
+                with open(files.stage(name + suffix), "w") as f:
+                    if kind == "ros":
+                        formats.write_csv(f, formats.ros_table(
+                            arrays["t"][:end], point.position[b, :end], point.velocity[b, :end],
+                            point.acceleration[b, :end], names["axes"]))
+                    elif kind == "csv":
+                        formats.write_csv(f, formats.path_table(arrays, b, names))
+                    else:
+                        formats.write_json(f, {"path_id": inputs.path_ids[b],
+                                               **formats.path_table(arrays, b, names)})
+        written[kind] = str(folder)
+    return written
 
 
 def _generate(args) -> int:
     # everything that can be checked is checked before solving, and nothing is written before
     # the solve and the summary have succeeded
+    from lqtjax import pipeline
+
     _check_options(args)
     out = Path(args.out)
     check_out(out)
-
+    wanted = [f.strip() for f in args.format.split(",")]
+    if not set(wanted) <= set(EXPORTS):
+        raise ValueError(f"--format must be a comma-separated list of {EXPORTS}, got "
+                         f"{args.format!r}")
+    start = time.perf_counter()
+    inputs = read_inputs(args)
+    reference, dt = inputs.reference, inputs.dt
+    *batch, samples, p = reference.shape
     import jax
 
     if args.x64:
         jax.config.update("jax_enable_x64", True)
-    import lqtjax as lqt
-
-    if args.input is None:
-        dt = args.dt if args.dt is not None else DEFAULT_DT
-        reference, x0 = np.asarray(builtin_references(dt), np.float64), None
-        source = "built-in §5 batch (lines + circular arcs, unit speed)"
-    else:
-        reference, file_dt, x0 = load_references(args.input)
-        dt = args.dt if args.dt is not None else file_dt
-        if dt is None:
-            raise ValueError(f"--input {args.input}: has no 'dt': pass --dt")
-        source = str(args.input)
-    *batch, samples, p = reference.shape
+    plant = pipeline.plant(args.plant, inputs.axes, args.unit)
+    n, m = plant.system.n_states, plant.system.n_inputs
+    weights = _weights(args, p, m)
+    x0 = inputs.x0
+    if x0 is not None:
+        x0 = check_x0(x0, tuple(batch), n, f"--input {args.input}")
+        x0 = np.broadcast_to(x0, (*batch, n)).reshape(-1, n)
     n_refs = math.prod(batch)
-    need = solve_memory_bytes(n_refs, samples, 2 * p, p, p, 8 if args.x64 else 4, args.method)
+    need = solve_memory_bytes(n_refs, samples, n, m, p, 8 if args.x64 else 4, args.method)
     if need > args.max_memory:
         where = f"--input {args.input}" if args.input is not None else "--dt"
         raise ValueError(
             f"{where}: solving {n_refs} reference(s) of {samples} samples x {p} axes needs about "
             f"{_size(need)}, more than --max-memory {_size(args.max_memory)}: split the batch "
             "into smaller files, use fewer samples (a larger dt), or raise --max-memory")
+    read_s = time.perf_counter() - start
 
-    system = lqt.systems.double_integrator(p)
-    weights = lqt.Weights(Q=args.q, P=args.p, S=args.s)
-    if x0 is None:
-        x0 = lqt.rest_state(system, reference[..., 0, :])  # at rest on r_0
+    import lqtjax as lqt
+    from lqtjax import interpolate
+
     start = time.perf_counter()
-    sol = lqt.solve(system, weights, reference, dt, x0, method=args.method, horizon=args.horizon)
-    jax.block_until_ready(sol)
-    elapsed = time.perf_counter() - start
-    t, x, u, y, cost = (np.asarray(a) for a in (sol.t, sol.x, sol.u, sol.y, sol.cost))
-    err = np.linalg.norm(y - reference.astype(y.dtype), axis=-1)
-    title = f"LQT (solid) and references (dashed), q={args.q:g}"
+    dtype = np.float64 if args.x64 else np.float32
+    W = lqt.Weights(Q=weights["q"], P=weights["p"], S=weights["s"])
+    solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
+                                  dtype=dtype)
+    flat = reference.reshape(-1, samples, p)
+    res = solver.solve_chunk(flat, x0)
+    shared = solver.shared()
+    point = interpolate.evaluate(
+        interpolate.Trajectory(shared["t"], res["x"], res["u"], res["du"],
+                               np.asarray(args.method == "discrete"), plant.system),
+        shared["t"])
+    point = type(point)(*(np.asarray(a) for a in point))
+    solve_s = time.perf_counter() - start
+
+    start = time.perf_counter()
+    mask = inputs.mask.reshape(-1, samples)
+    arrays = {"t": dt * np.arange(samples), **res, "G": shared["G"], "reference": flat,
+              "mask": mask, "length": inputs.length.reshape(-1)}
+    names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
+    meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
+                             weights=weights, n_samples=samples, source=inputs.source,
+                             dtype=np.dtype(dtype).name,
+                             extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
+    err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
+    title = f"LQT, {plant.name} plant: path {inputs.path_ids[0]}"
     with AtomicFiles(out) as files:
+        exports = _exports(out, wanted, arrays, point, names, inputs)
         with open(files.stage("trajectories.npz"), "wb") as f:
-            np.savez(f, t=t, x=x, u=u, y=y, reference=reference, cost=cost, q=args.q, p=args.p,
-                     s=args.s, dt=dt, method=args.method, horizon=args.horizon)
-        preview = plot_preview(t, y, reference, files.stage("preview.png"), title=title)
+            shaped = {k: (v.reshape(*batch, *v.shape[1:]) if k not in ("t", "G") else v)
+                      for k, v in arrays.items()}
+            np.savez(f, **shaped, A=np.asarray(plant.system.A), B=np.asarray(plant.system.B),
+                     D=np.asarray(plant.system.D), q=weights["q"], p=weights["p"],
+                     s=weights["s"], dt=dt, method=args.method, horizon=args.horizon,
+                     metadata=json.dumps(meta))
+        with open(files.stage("metadata.json"), "w") as f:
+            json.dump(meta, f, indent=2)
+        end = int(arrays["length"][0])  # the first path, without its padding
+        first = type(point)(*(a[0, :end] for a in point))
+        preview = plot_preview(first, arrays["t"][:end], flat[0, :end],
+                               files.stage("preview.png"), names=names, units=plant.units,
+                               title=title)
+        plot_overview(shared["t"], res["y"], flat, files.stage("overview.png"),
+                      title="LQT (solid) and references (dashed)")
+    write_s = time.perf_counter() - start
     summary = {
-        "source": source, "references": n_refs, "samples": samples, "axes": p, "dt": dt,
-        "method": args.method, "horizon": args.horizon, "q": args.q, "p": args.p, "s": args.s,
-        "solve_seconds_incl_compile": round(elapsed, 3),
+        "source": inputs.source.get("path") or inputs.source["format"],
+        "references": n_refs, "samples": samples, "axes": p, "axis_names": inputs.axes,
+        "dt": dt, "plant": plant.name, "method": args.method, "horizon": args.horizon,
+        **{k: v.tolist() for k, v in weights.items()},
+        "read_seconds": round(read_s, 3), "solve_seconds_incl_compile": round(solve_s, 3),
+        "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
-        "peak_control": float(np.abs(u).max()),
+        "peak_control": float(np.abs(res["u"]).max()),
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
-        "preview_shows": preview,
+        "preview_shows": preview, "exports": exports,
     }
     print(json.dumps(summary, indent=2))
     return 0
@@ -379,13 +576,32 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="solve a batch of references and write trajectories")
     gen.add_argument("--input", type=Path, default=None,
-                     help=".npz with 'reference' (..., N+1, p), optional 'dt' and 'x0'; "
-                          "default: the built-in §5 batch")
+                     help="waypoints (.csv, .json or .npz with columns path_id, t, coordinates"
+                          "...) or dense references (.npz with 'reference' (..., N+1, p), "
+                          "optional 'dt', 'x0'); default: the built-in §5 batch")
     gen.add_argument("--out", default="results", help="output folder (default: results)")
     gen.add_argument("--dt", type=float, default=None, help=f"sample period [s] ({DEFAULT_DT})")
-    gen.add_argument("--q", type=float, default=1e4, help="tracking weight q (1e4)")
-    gen.add_argument("--p", type=float, default=1.0, help="control weight p (1)")
-    gen.add_argument("--s", type=float, default=0.0, help="terminal weight s (0)")
+    gen.add_argument("--speed", type=float, default=None,
+                     help="time waypoints without a 't' column by their path length at this "
+                          "speed [units/s]")
+    gen.add_argument("--dwell", type=float, default=0.0,
+                     help="stay this long [s] at every waypoint after the first (0; a 'dwell' "
+                          "column sets it per waypoint)")
+    gen.add_argument("--hold", type=float, default=0.0,
+                     help="hold the last points this long [s] after the longest path ends (0)")
+    gen.add_argument("--plant", default="double",
+                     help="double (double integrator per axis, default), triple (jerk input: "
+                          "continuous acceleration), hydraulic (the §6 servo per axis) or a "
+                          "path to an .npz with A, B, D")
+    gen.add_argument("--unit", default="m", help="unit of the positions, e.g. m or rad (m)")
+    gen.add_argument("--q", default="1e4", help="tracking weight, one or one per output, e.g. "
+                                                "1e4,1e4,5e3 (1e4)")
+    gen.add_argument("--p", default="1", help="control weight, one or one per input (1)")
+    gen.add_argument("--s", default="0", help="terminal weight, one or one per output (0)")
+    gen.add_argument("--format", default="npz",
+                     help="outputs besides trajectories.npz, comma separated: csv, json "
+                          "(paths/<id>.csv|json per path), ros (ros/<id>.csv: time_from_start, "
+                          "positions, velocities, accelerations) (npz)")
     gen.add_argument("--method", choices=("continuous", "discrete"), default="continuous")
     gen.add_argument("--horizon", choices=("finite", "infinite", "infinite_paper"),
                      default="finite")

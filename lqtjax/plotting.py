@@ -8,6 +8,7 @@ the target directory, then ``os.replace``. Every function returns the path it wr
 * :func:`plot_controls` -- control variables over time (Fig. 3).
 * :func:`plot_joint_tracking` -- one joint's reference, response and error (Figs 4-7).
 * :func:`plot_xy_paths` -- a batch of xy paths, e.g. a preview of random references.
+* :func:`plot_path_preview` -- one path: position, velocity, acceleration and control.
 """
 
 from __future__ import annotations
@@ -194,4 +195,59 @@ def plot_xy_paths(paths: ArrayLike, references: ArrayLike | None = None, path=No
     ax.grid(True, alpha=0.3)
     if title:
         ax.set_title(title)
+    return save(fig, path)
+
+
+def plot_path_preview(t: ArrayLike, position: ArrayLike, velocity: ArrayLike,
+                      acceleration: ArrayLike, control: ArrayLike, path, *,
+                      reference: ArrayLike | None = None, axes: Sequence[str] | None = None,
+                      inputs: Sequence[str] | None = None, units: Mapping[str, str] | None = None,
+                      title: str | None = None, max_lines: int = 8) -> Path:
+    """One path: position (and its reference, dashed), velocity, acceleration and control.
+
+    Each line carries a start marker (circle) and an end marker (square); the panels are
+    labelled with their units.
+
+    Args:
+        t: ``(K,)`` [s]. position, velocity, acceleration: ``(K, p)``. control: ``(K, m)``.
+        path: PNG file. reference: ``(K, p)``. axes, inputs: names of the ``p`` outputs and
+            ``m`` inputs. units: ``{"position": ..., "velocity": ..., "acceleration": ...,
+            <input name>: ...}``. max_lines: draw at most this many axes (and inputs).
+
+    Returns:
+        ``Path`` of the PNG.
+    """
+    t = np.asarray(t, float)
+    panels = [np.asarray(a, float) for a in (position, velocity, acceleration, control)]
+    for name, a in zip(("position", "velocity", "acceleration", "control"), panels, strict=True):
+        if a.ndim != 2 or a.shape[0] != t.shape[0]:
+            raise ValueError(f"{name} must have shape ({t.shape[0]}, k) (one row per time), got "
+                             f"{a.shape}")
+    units = dict(units or {})
+    p, m = panels[0].shape[1], panels[3].shape[1]
+    axes = list(axes) if axes is not None else [f"q{i}" for i in range(p)]
+    inputs = list(inputs) if inputs is not None else [f"u{i}" for i in range(m)]
+    control_unit = units.get(inputs[0], "") if inputs else ""
+    labels = [f"position [{units.get('position', '-')}]",
+              f"velocity [{units.get('velocity', '-')}]",
+              f"acceleration [{units.get('acceleration', '-')}]",
+              f"control [{control_unit or '-'}]"]
+    fig, ax_list = figure(nrows=4, figsize=(7.0, 8.0))
+    for i, (ax, a, label) in enumerate(zip(ax_list, panels, labels, strict=True)):
+        names = inputs if i == 3 else axes
+        for j in range(min(a.shape[1], max_lines)):
+            color = f"C{j % 10}"
+            ax.plot(t, a[:, j], "-", lw=1.2, color=color, label=names[j])
+            ax.plot(t[0], a[0, j], "o", ms=5, color=color)
+            ax.plot(t[-1], a[-1, j], "s", ms=5, color=color)
+            if i == 0 and reference is not None:
+                ax.plot(t, np.asarray(reference, float)[:, j], "--", lw=0.8, color=color,
+                        alpha=0.7)
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    ax_list[0].legend(loc="best", fontsize="small", ncol=min(p, 4))
+    ax_list[3].legend(loc="best", fontsize="small", ncol=min(m, 4))
+    ax_list[-1].set_xlabel("t [s]  (o start, ■ end; dashed: reference)")
+    if title:
+        ax_list[0].set_title(title)
     return save(fig, path)

@@ -277,3 +277,85 @@ def acceleration_feedforward_error_form(dof: int = 1, dtype=None) -> LinearSyste
         ``LinearSystem`` as :func:`double_integrator` ``(dof, dtype)``.
     """
     return double_integrator(dof, dtype)
+
+
+# ----------------------------------------------------------------------------- per-axis plants
+
+# The §6 servo of the paper's study (lqtjax.laws.TR400_JOINT1): omega_h = 50 rad/s, zeta = 0.35,
+# K = 1 rad/s per valve unit. Kept here so that plants never import the control laws.
+SERVO_OMEGA_H, SERVO_ZETA, SERVO_K = 50.0, 0.35, 1.0
+
+
+def _check_dof(dof) -> None:
+    if not isinstance(dof, int) or isinstance(dof, bool) or dof < 1:
+        raise ValueError(f"dof must be a positive int, got {dof!r}")
+
+
+def _chain(dof: int, last_row: Array, b: Array, dtype) -> LinearSystem:
+    """``k`` integrators per axis, state blocks ``(q, q', ..., q^(k-1))`` each ``(dof,)``.
+
+    ``last_row (k,)`` gives ``q^(k) = sum_j last_row[j] q^(j) + b u`` (the same on every axis).
+    """
+    k = last_row.shape[0]
+    eye = jnp.eye(dof, dtype=dtype)
+    A = jnp.kron(jnp.eye(k, k, 1, dtype=dtype), eye)
+    A = A.at[(k - 1) * dof:, :].set(jnp.kron(last_row[None, :], eye))
+    B = jnp.kron(jnp.zeros((k, 1), dtype).at[-1, 0].set(b), eye)
+    D = jnp.kron(jnp.zeros((1, k), dtype).at[0, 0].set(1.0), eye)
+    return LinearSystem(A, B, D)
+
+
+def triple_integrator(dof: int = 1, dtype=None) -> LinearSystem:
+    """A triple integrator per axis, jerk input: ``q''' = u``.
+
+    The acceleration is a state, so it is continuous: a trajectory from rest starts with zero
+    acceleration (no jump of ``q''`` at ``t = 0``, unlike :func:`double_integrator`, whose
+    acceleration is the control).
+
+    State ``x = (q, q', q'')``, three ``(dof,)`` blocks; input ``u = q'''`` ``(dof,)``; output
+    ``y = q``.
+
+    Returns:
+        ``LinearSystem`` with ``A (3 dof, 3 dof)``, ``B (3 dof, dof)``, ``D (dof, 3 dof)``.
+    """
+    _check_dof(dof)
+    dtype = jnp.dtype(dtype) if dtype is not None else jnp.result_type(float)
+    return _chain(dof, jnp.zeros((3,), dtype), jnp.ones((), dtype), dtype)
+
+
+def hydraulic_axes(dof: int = 1, omega_h: ArrayLike = SERVO_OMEGA_H,
+                   zeta: ArrayLike = SERVO_ZETA, K: ArrayLike = SERVO_K,
+                   dtype=None) -> LinearSystem:
+    """The hydraulic servo (7)-(9) on each of ``dof`` independent axes.
+
+    ``q''' = -omega_h^2 q' - 2 zeta omega_h q'' + K omega_h^2 v`` per axis; state
+    ``x = (q, q', q'')``, three ``(dof,)`` blocks (the ordering of :func:`triple_integrator`;
+    one axis equals :func:`hydraulic_servo`); input ``v`` (valve commands, ``(dof,)``); output
+    ``y = q``. Defaults: the paper's §6 joint (``omega_h = 50 rad/s, zeta = 0.35, K = 1``).
+
+    Returns:
+        ``LinearSystem`` with ``A (3 dof, 3 dof)``, ``B (3 dof, dof)``, ``D (dof, 3 dof)``.
+    """
+    _check_dof(dof)
+    one = hydraulic_servo(omega_h, zeta, K, dtype)
+    return _chain(dof, one.A[2], one.B[2, 0], one.A.dtype)
+
+
+def state_names(system: LinearSystem, axes, order: int | None = None) -> list[str]:
+    """Names of the states of a per-axis chain plant: ``["q0", "q1", "q0_dot", ...]``.
+
+    Args:
+        system: the plant.
+        axes: names of the ``p`` outputs (e.g. ``["q0", "q1"]``).
+        order: integrators per axis (2 for :func:`double_integrator`, 3 for
+            :func:`triple_integrator` and :func:`hydraulic_axes`); default
+            ``n_states / p`` when that is a whole number, else the states are ``x0, x1, ...``.
+
+    Returns:
+        ``n`` names; suffixes ``_dot``, ``_ddot`` for the first and second derivatives.
+    """
+    axes, n = list(axes), system.n_states
+    k = order if order is not None else (n // len(axes) if n % len(axes) == 0 else 0)
+    if k not in (1, 2, 3) or k * len(axes) != n:
+        return [f"x{i}" for i in range(n)]
+    return [f"{a}{suffix}" for suffix in ("", "_dot", "_ddot")[:k] for a in axes]
