@@ -51,6 +51,12 @@ class WaypointTable(NamedTuple):
     timed: bool
 
 
+def example_waypoints() -> Path:
+    """The path of the example waypoint CSV shipped with the package (``lqtjax/data/``): three
+    planar paths [m] with time stamps [s], of different durations."""
+    return Path(__file__).resolve().parent / "data" / "example_waypoints.csv"
+
+
 def sha256(path) -> str:
     """Hex SHA-256 digest of a file's bytes."""
     h = hashlib.sha256()

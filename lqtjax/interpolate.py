@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
@@ -77,6 +78,17 @@ def _mv(M, v):
     return jnp.einsum("ij,...j->...i", M, v)
 
 
+@jax.jit
+def _rate(sol, system, W, reference):
+    """``u'`` at the samples of a continuous solution: ``(..., N+1, m)``."""
+    A, B, D = system
+    R = jnp.broadcast_to(sol.R, (sol.t.shape[0], *sol.R.shape[-2:]))
+    lam = jnp.einsum("kij,...kj->...ki", R, sol.x) + sol.h  # λ = R x + h
+    e = reference - _mv(D, sol.x)
+    dlam = _mv(D.T @ W.Q, e) - _mv(A.T, lam)  # λ' of the Hamiltonian system
+    return _mv(-jnp.linalg.solve(W.P, B.T), dlam)  # u = F λ, F = -P^-1 B'
+
+
 def trajectory(sol, system: LinearSystem, weights: Weights | None = None,
                reference: ArrayLike | None = None, *, method: str = "continuous") -> Trajectory:
     """The continuous-time trajectory of ``sol = lqt.solve(system, weights, reference, ...)``.
@@ -103,16 +115,14 @@ def trajectory(sol, system: LinearSystem, weights: Weights | None = None,
         raise ValueError("method='continuous' needs weights, reference and a solution with h "
                          "and R (the control rate u' comes from the costate)")
     W = as_matrices(weights, system.n_outputs, system.n_inputs, sol.x.dtype)
-    R = jnp.broadcast_to(sol.R, (sol.t.shape[0], *sol.R.shape[-2:]))
-    lam = jnp.einsum("kij,...kj->...ki", R, sol.x) + sol.h  # λ = R x + h
-    e = jnp.asarray(reference, sol.x.dtype) - _mv(D, sol.x)
-    dlam = _mv(D.T @ W.Q, e) - _mv(A.T, lam)  # λ' of the Hamiltonian system
-    du = _mv(-jnp.linalg.solve(W.P, B.T), dlam)  # u = F λ, F = -P^-1 B'
+    part = sol._replace(y=None, G=None, cost=None, status=None)
+    du = _rate(part, system, W, jnp.asarray(reference, sol.x.dtype))
     return Trajectory(sol.t, sol.x, sol.u, du, jnp.asarray(False), system)
 
 
+@jax.jit
 def evaluate(traj: Trajectory, t: ArrayLike) -> Point:
-    """Position, velocity and acceleration at times ``t``.
+    """Position, velocity and acceleration at times ``t`` (jit-compiled: one compile per shape).
 
     Args:
         traj: a :class:`Trajectory`.
