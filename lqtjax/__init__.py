@@ -11,15 +11,19 @@ from lqtjax import (
     _xla_flags,  # noqa: F401  (first: sets XLA_FLAGS before jax's backend starts)
     are,
     baselines,
+    formats,
+    interpolate,
     laws,
     metrics,
     plotting,
     references,
     systems,
+    waypoints,
 )
 from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
 from lqtjax.discretize import zoh
+from lqtjax.interpolate import Trajectory
 from lqtjax.riccati import RiccatiSolution
 from lqtjax.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.systems import LinearSystem, rest_state
@@ -46,11 +50,14 @@ __all__ = [
     "LinearSystem",
     "RiccatiSolution",
     "Solution",
+    "Trajectory",
     "Weights",
     "are",
     "baselines",
     "check",
     "feedforward",
+    "formats",
+    "interpolate",
     "laws",
     "metrics",
     "mjx_control",
@@ -66,5 +73,6 @@ __all__ = [
     "status_messages",
     "systems",
     "tuning",
+    "waypoints",
     "zoh",
 ]

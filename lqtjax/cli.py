@@ -504,7 +504,7 @@ def _generate(args) -> int:
     with AtomicFiles(out) as files:
         exports = _exports(out, wanted, arrays, point, names, inputs)
         with open(files.stage("trajectories.npz"), "wb") as f:
-            shaped = {k: (v.reshape(*batch, *v.shape[1:]) if k not in ("t", "G") else v)
+            shaped = {k: (v.reshape((*batch, *v.shape[1:])) if k not in ("t", "G") else v)
                       for k, v in arrays.items()}
             np.savez(f, **shaped, A=np.asarray(plant.system.A), B=np.asarray(plant.system.B),
                      D=np.asarray(plant.system.D), q=weights["q"], p=weights["p"],

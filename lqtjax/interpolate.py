@@ -47,6 +47,10 @@ class Trajectory(NamedTuple):
     hold: Array
     system: LinearSystem
 
+    def __call__(self, t: ArrayLike) -> Point:
+        """:func:`evaluate` at times ``t``."""
+        return evaluate(self, t)
+
 
 class Point(NamedTuple):
     """Position, velocity and acceleration of the output, and the state and control.
@@ -89,7 +93,7 @@ def _rate(sol, system, W, reference):
     return _mv(-jnp.linalg.solve(W.P, B.T), dlam)  # u = F λ, F = -P^-1 B'
 
 
-def trajectory(sol, system: LinearSystem, weights: Weights | None = None,
+def from_solution(sol, system: LinearSystem, weights: Weights | None = None,
                reference: ArrayLike | None = None, *, method: str = "continuous") -> Trajectory:
     """The continuous-time trajectory of ``sol = lqt.solve(system, weights, reference, ...)``.
 

@@ -132,7 +132,7 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
     each ``refs[:, 0]``: ``x0 = pinv(D) r_0``). Returns NumPy arrays ``x (b, N+1, n)``,
     ``u (b, N+1, m)``, ``y (b, N+1, p)``, ``h (b, N+1, n)``, ``f = u - G x (b, N+1, m)``,
     ``cost (b,)``, ``status (b,)`` and ``du (b, N+1, m)``, the control rate ``u'`` at the
-    samples (:func:`lqtjax.interpolate.trajectory`: with ``x`` and ``u`` it gives position,
+    samples (:func:`lqtjax.interpolate.from_solution`: with ``x`` and ``u`` it gives position,
     velocity and acceleration at any time). ``shared()``: ``{"G": (N+1, m, n),
     "t": (N+1,)}`` for the grid of the last chunk solved.
     """
@@ -152,7 +152,7 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
         memo.update(t=np.asarray(sol.t), G=np.asarray(sol.G), R=np.asarray(sol.R))
         out = {k: np.asarray(getattr(sol, k)) for k in ("x", "u", "y", "h", "cost", "status")}
         out["f"] = np.asarray(lqt.feedforward(sol))
-        traj = interpolate.trajectory(sol, system, weights, refs, method=method)
+        traj = interpolate.from_solution(sol, system, weights, refs, method=method)
         out["du"] = np.asarray(traj.du)
         return out
 

@@ -1,6 +1,7 @@
 """The ``lqtjax`` command line: generate on the built-in batch and on a file, and bad input."""
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -14,7 +15,7 @@ import numpy as np
 import pytest
 
 import lqtjax as lqt
-from lqtjax import cli
+from lqtjax import cli, formats
 from lqtjax import io as lqt_io
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,7 +39,8 @@ def test_generate_builtin_writes_solution(tmp_path, capsys):
     system = lqt.systems.double_integrator(2)
     direct = lqt.solve(system, lqt.Weights(1e4, 1.0), ref, 2e-3, lqt.rest_state(system, ref[:, 0]))
     np.testing.assert_allclose(data["u"], direct.u, rtol=1e-10, atol=1e-10)
-    assert float(data["q"]) == 1e4 and float(data["dt"]) == 2e-3
+    np.testing.assert_array_equal(data["q"], [1e4, 1e4])  # per output
+    assert float(data["dt"]) == 2e-3
     # the closed loop rounds the corners: the path error is small but not zero
     assert 0.0 < summary["max_path_error"] < 0.1
     assert summary["references"] == 16
@@ -207,7 +209,7 @@ def test_late_failure_keeps_old_outputs(tmp_path, old_out, capsys, monkeypatch):
     assert_untouched(old_out)
 
 
-@pytest.mark.parametrize("shape", [(2, 201, 3), (201, 1)])
+@pytest.mark.parametrize("shape", [(2, 201, 3), (201, 1), (3, 1, 201, 2)])
 def test_any_number_of_axes(tmp_path, capsys, shape):
     """p != 2 (and an unbatched reference) runs end to end, with a preview per axis over time."""
     *batch, n, p = shape
@@ -220,7 +222,7 @@ def test_any_number_of_axes(tmp_path, capsys, shape):
         os.umask(old)
     summary = json.loads(capsys.readouterr().out)
     assert summary["axes"] == p and summary["references"] == math.prod(batch)
-    assert summary["preview_shows"].startswith("each axis against time")
+    assert summary["preview_shows"].startswith("position, velocity, acceleration and control")
     assert summary["max_path_error"] < 0.1
     data = np.load(out / "trajectories.npz")
     assert data["y"].shape == shape and data["x"].shape == (*batch, n, 2 * p)
@@ -272,13 +274,13 @@ def test_version(capsys):
 _SIGNAL_MID_WRITE = """
 import os, signal, sys
 import numpy as np
-from lqtjax import cli
+from lqtjax import cli, formats
 sig, where = getattr(signal, sys.argv[1]), sys.argv[2]
 savez, replace = np.savez, os.replace
-def interrupted_savez(f, *args, **kwargs):
-    f.write(b"partial")
+def interrupted_savez(file, /, *args, **kwargs):  # positional: the arrays include "f"
+    file.write(b"partial")
     os.kill(os.getpid(), sig)
-    savez(f, *args, **kwargs)
+    savez(file, *args, **kwargs)
 def interrupted_replace(src, dst):
     replace(src, dst)
     if os.path.basename(dst) == "trajectories.npz":  # published first, preview.png to follow
@@ -311,3 +313,116 @@ def test_signal_during_write(tmp_path, old_out, name, code, message, where):
         assert sorted(os.listdir(old_out)) == sorted(cli.OUTPUTS)
         assert all((old_out / name).read_bytes() != OLD for name in cli.OUTPUTS)
         assert np.load(old_out / "trajectories.npz")["y"].shape == (3, 201, 2)
+
+
+# --- waypoints in, trajectories out (issue 10) -------------------------------------------------
+# The example's paths end at 1.0, 0.8 and 0.7 s: at dt = 5e-3 the batch is (3, 201, 2), the
+# shape of _line(), so these runs reuse the compiled solve of the tests above.
+
+EXAMPLE_DT = "5e-3"
+
+
+@pytest.fixture(scope="module")
+def example_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("example") / "out"
+    code = cli.main(["generate", "--input", str(formats.example_waypoints()), "--out", str(out),
+                     "--dt", EXAMPLE_DT, "--q", "1e4,5e3", "--format", "npz,csv,json,ros"])
+    assert code == 0
+    return out, np.load(out / "trajectories.npz")
+
+
+def test_example_csv_end_to_end(example_run):
+    _, data = example_run
+    table = formats.read_csv(formats.example_waypoints())
+    t = data["t"]
+    assert data["reference"].shape == (3, 201, 2)
+    for b, path in enumerate(table.paths):  # straight lines between the timed waypoints
+        want = np.stack([np.interp(t, path.t, path.points[:, j]) for j in range(2)], -1)
+        np.testing.assert_allclose(data["reference"][b], want, atol=1e-12)
+    np.testing.assert_array_equal(data["length"], [201, 161, 141])  # 1.0, 0.8, 0.7 s
+    np.testing.assert_array_equal(data["mask"].sum(axis=1), data["length"])
+    # the outputs against a direct solve with the per-axis weights
+    system = lqt.systems.double_integrator(2)
+    ref = jnp.asarray(data["reference"], jnp.float32)
+    sol = lqt.solve(system, lqt.Weights(Q=jnp.array([1e4, 5e3]), P=1.0), ref, 5e-3,
+                    lqt.rest_state(system, ref[:, 0]))
+    for name in ("x", "u", "y", "h", "cost"):
+        np.testing.assert_allclose(data[name], getattr(sol, name), rtol=1e-5, atol=1e-5)
+    assert data["G"].shape == (201, 2, 4)
+    np.testing.assert_allclose(data["f"], data["u"] - np.einsum("kmn,bkn->bkm", data["G"],
+                                                                data["x"]), atol=1e-5)
+
+
+def test_example_metadata(example_run):
+    out, data = example_run
+    meta = json.loads((out / "metadata.json").read_text())
+    assert json.loads(str(data["metadata"])) == meta
+    assert meta["states"] == ["x", "y", "x_dot", "y_dot"] and meta["inputs"] == ["u_x", "u_y"]
+    assert meta["units"]["x_dot"] == "m/s" and meta["units"]["u_x"] == "m/s^2"
+    assert meta["lqtjax_version"] == lqt.__version__ and meta["dt"] == 5e-3
+    assert meta["weights"]["q"] == [1e4, 5e3] and meta["plant"] == "double"
+    assert meta["path_ids"] == ["corner", "diagonal", "late_start"]
+    digest = hashlib.sha256(formats.example_waypoints().read_bytes()).hexdigest()
+    assert meta["input"]["sha256"] == digest
+
+
+def test_example_exports(example_run):
+    out, data = example_run
+    for b, name in enumerate(["corner", "diagonal", "late_start"]):
+        n = int(data["length"][b])
+        ros = formats.read_table_csv(out / "ros" / f"{name}.csv")
+        assert list(ros)[:3] == ["time_from_start", "positions.x", "positions.y"]
+        np.testing.assert_allclose(ros["time_from_start"], data["t"][:n], atol=1e-15)
+        # the double integrator: velocity is x[2:], acceleration is u
+        for j, axis in enumerate(("x", "y")):
+            np.testing.assert_allclose(ros[f"positions.{axis}"], data["y"][b, :n, j], atol=1e-6)
+            np.testing.assert_allclose(ros[f"velocities.{axis}"], data["x"][b, :n, 2 + j],
+                                       atol=1e-5)
+            np.testing.assert_allclose(ros[f"accelerations.{axis}"], data["u"][b, :n, j],
+                                       atol=1e-4)
+        table = formats.read_table_csv(out / "paths" / f"{name}.csv")
+        np.testing.assert_array_equal(table["f.u_y"], data["f"][b, :n, 1])
+        js = json.loads((out / "paths" / f"{name}.json").read_text())
+        assert js["path_id"] == name and len(js["x.x_dot"]) == n
+
+
+def test_plant_options(tmp_path):
+    """--plant triple, and a plant file (here the hydraulic servo per axis), against direct
+    solves; both have n = 6, m = p = 2 (one compiled solve)."""
+    hyd = lqt.systems.hydraulic_axes(2)
+    np.savez(tmp_path / "hyd.npz", A=hyd.A, B=hyd.B, D=hyd.D)
+    example = str(formats.example_waypoints())
+    ref = None
+    for plant, system in (("triple", lqt.systems.triple_integrator(2)),
+                          (str(tmp_path / "hyd.npz"), hyd)):
+        out = tmp_path / "out"
+        assert cli.main(["generate", "--input", example, "--out", str(out), "--dt", EXAMPLE_DT,
+                         "--plant", plant, "--p", "1e-2", "--format", "ros"]) == 0
+        data = np.load(out / "trajectories.npz")
+        ref = jnp.asarray(data["reference"], jnp.float32)
+        sol = lqt.solve(system, lqt.Weights(Q=1e4, P=1e-2), ref, 5e-3,
+                        lqt.rest_state(system, ref[:, 0]))
+        np.testing.assert_allclose(data["y"], sol.y, rtol=1e-5, atol=1e-5)
+        assert data["x"].shape == (3, 201, 6)
+        ros = formats.read_table_csv(out / "ros" / "corner.csv")
+        assert ros["accelerations.x"][0] == 0.0  # from rest: the acceleration is a state
+        np.testing.assert_allclose(ros["accelerations.x"], data["x"][0, :, 4], atol=1e-4)
+
+
+@pytest.mark.parametrize("text, option, message", [
+    ("path_id,t,x,y\na,0,0,0\na,1,1,oops\n", [], "row 3, column 'y': expected a number"),
+    ("path_id,t,x,y\na,0,0,0\na,0,1,1\n", [], "row 3, column 't': time stamps of path 'a'"),
+    ("path_id,x,y\na,0,0\na,1,1\n", [], "no time stamps (no 't' column): pass --speed"),
+    ("path_id,t,x,y\na,0,0,0\na,1,1,1\n", ["--speed", "1"], "and --speed was given"),
+    ("path_id,t,x,y\na,0,0,0\na,1,1,1\n", ["--q", "1,2,3"], "--q must be a number or 2"),
+    ("path_id,t,x,y\na,0,0,0\na,1,1,1\n", ["--plant", "quadruple"], "--plant quadruple: exp"),
+    ("path_id,t,x,y\na,0,0,0\na,1,1,1\n", ["--format", "xml"], "--format must be"),
+])
+def test_waypoint_errors_exit_2(tmp_path, old_out, capsys, no_solve, text, option, message):
+    path = tmp_path / "w.csv"
+    path.write_text(text)
+    assert cli.main(["generate", "--input", str(path), "--out", str(old_out), *option]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("lqtjax generate: error: ") and message in err, err
+    assert err.count("\n") == 1
+    assert_untouched(old_out)

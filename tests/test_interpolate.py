@@ -31,7 +31,7 @@ def _fine(system):
     """The continuous solution on the fine grid (exact at any grid) and its trajectory."""
     ref = _reference(DT / FINE, N * FINE)
     sol = lqt.solve(system, W, ref, DT / FINE, lqt.rest_state(system, ref[0]))
-    return sol, interpolate.trajectory(sol, system, W, ref)
+    return sol, interpolate.from_solution(sol, system, W, ref)
 
 
 def _coarse(traj):
@@ -119,7 +119,7 @@ def test_zero_order_hold_is_exact_between_samples():
     system = lqt.systems.double_integrator(1)
     sol = lqt.Solution(t=jnp.asarray(DT * np.arange(N + 1)), x=jnp.stack([q, v], -1),
                        u=jnp.asarray(u), y=None, h=None, G=None, R=None, cost=None)
-    traj = interpolate.trajectory(sol, system, method="discrete")
+    traj = interpolate.from_solution(sol, system, method="discrete")
     k = np.arange(N)
     for s in (0.1, 0.5, 0.9):
         pt = interpolate.evaluate(traj, DT * (k + s))
