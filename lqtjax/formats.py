@@ -297,12 +297,12 @@ def ros_table(t, position, velocity, acceleration, axes) -> dict[str, np.ndarray
 
 
 def write_csv(f, columns: dict[str, np.ndarray]) -> None:
-    """Write ``{name: (K,) values}`` as CSV (header, then ``repr``-exact floats) to text ``f``."""
+    """Write ``{name: (K,) values}`` as CSV (header, then floats with 17 significant digits:
+    float64 read back exactly) to text ``f``."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[c], np.float64) for c in names])
     f.write(",".join(names) + "\n")
-    for row in data:
-        f.write(",".join(repr(float(v)) for v in row) + "\n")
+    np.savetxt(f, data, fmt="%.17g", delimiter=",")
 
 
 def read_table_csv(path) -> dict[str, np.ndarray]:
