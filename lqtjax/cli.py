@@ -483,11 +483,9 @@ def _generate(args) -> int:
     flat = reference.reshape(-1, samples, p)
     res = solver.solve_chunk(flat, x0)
     shared = solver.shared()
-    point = interpolate.evaluate(
-        interpolate.Trajectory(shared["t"], res["x"], res["u"], res["du"],
-                               np.asarray(args.method == "discrete"), plant.system),
-        shared["t"])
-    point = type(point)(*(np.asarray(a) for a in point))
+    point = interpolate.at_samples(interpolate.Trajectory(
+        shared["t"], res["x"], res["u"], res["du"], np.asarray(args.method == "discrete"),
+        plant.system))
     solve_s = time.perf_counter() - start
 
     start = time.perf_counter()

@@ -21,6 +21,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
@@ -153,3 +154,23 @@ def evaluate(traj: Trajectory, t: ArrayLike) -> Point:
     xd = _mv(A, x) + _mv(B, u)
     xdd = _mv(A, xd) + _mv(B, du)
     return Point(_mv(D, x), _mv(D, xd), _mv(D, xdd), x, u)
+
+
+def at_samples(traj: Trajectory) -> Point:
+    """:func:`evaluate` at the sample times ``traj.t``, in NumPy (no compile; for writers).
+
+    At ``t_k``: ``x_k``, ``u_k``, ``y' = D (A x_k + B u_k)``, ``y'' = D (A x'_k + B u'_k)``
+    (``u' = 0`` for a held control).
+
+    Returns:
+        :class:`Point` of NumPy arrays, each ``(..., N+1, k)``.
+    """
+    A, B, D = (np.asarray(a) for a in traj.system)
+    x, u = np.asarray(traj.x), np.asarray(traj.u)
+    du = np.zeros_like(u) if bool(traj.hold) else np.asarray(traj.du)
+
+    def mv(M, v):
+        return np.einsum("ij,...j->...i", M, v)
+
+    xd = mv(A, x) + mv(B, u)
+    return Point(mv(D, x), mv(D, xd), mv(D, mv(A, xd) + mv(B, du)), x, u)

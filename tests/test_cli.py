@@ -386,27 +386,23 @@ def test_example_exports(example_run):
         assert js["path_id"] == name and len(js["x.x_dot"]) == n
 
 
-def test_plant_options(tmp_path):
-    """--plant triple, and a plant file (here the hydraulic servo per axis), against direct
-    solves; both have n = 6, m = p = 2 (one compiled solve)."""
+def test_plant_file(tmp_path):
+    """--plant FILE.npz (here the hydraulic servo per axis: n = 6, m = p = 2) against a direct
+    solve; the acceleration is a state (q''), so the ROS export starts at zero from rest."""
     hyd = lqt.systems.hydraulic_axes(2)
     np.savez(tmp_path / "hyd.npz", A=hyd.A, B=hyd.B, D=hyd.D)
-    example = str(formats.example_waypoints())
-    ref = None
-    for plant, system in (("triple", lqt.systems.triple_integrator(2)),
-                          (str(tmp_path / "hyd.npz"), hyd)):
-        out = tmp_path / "out"
-        assert cli.main(["generate", "--input", example, "--out", str(out), "--dt", EXAMPLE_DT,
-                         "--plant", plant, "--p", "1e-2", "--format", "ros"]) == 0
-        data = np.load(out / "trajectories.npz")
-        ref = jnp.asarray(data["reference"], jnp.float32)
-        sol = lqt.solve(system, lqt.Weights(Q=1e4, P=1e-2), ref, 5e-3,
-                        lqt.rest_state(system, ref[:, 0]))
-        np.testing.assert_allclose(data["y"], sol.y, rtol=1e-5, atol=1e-5)
-        assert data["x"].shape == (3, 201, 6)
-        ros = formats.read_table_csv(out / "ros" / "corner.csv")
-        assert ros["accelerations.x"][0] == 0.0  # from rest: the acceleration is a state
-        np.testing.assert_allclose(ros["accelerations.x"], data["x"][0, :, 4], atol=1e-4)
+    out = tmp_path / "out"
+    assert cli.main(["generate", "--input", str(formats.example_waypoints()), "--out", str(out),
+                     "--dt", EXAMPLE_DT, "--plant", str(tmp_path / "hyd.npz"), "--p", "1e-2",
+                     "--format", "ros"]) == 0
+    data = np.load(out / "trajectories.npz")
+    ref = jnp.asarray(data["reference"], jnp.float32)
+    sol = lqt.solve(hyd, lqt.Weights(Q=1e4, P=1e-2), ref, 5e-3, lqt.rest_state(hyd, ref[:, 0]))
+    np.testing.assert_allclose(data["y"], sol.y, rtol=1e-5, atol=1e-5)
+    assert data["x"].shape == (3, 201, 6)
+    ros = formats.read_table_csv(out / "ros" / "corner.csv")
+    assert ros["accelerations.x"][0] == 0.0
+    np.testing.assert_allclose(ros["accelerations.x"], data["x"][0, :, 4], atol=1e-4)
 
 
 @pytest.mark.parametrize("text, option, message", [

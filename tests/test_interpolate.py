@@ -77,6 +77,8 @@ def test_at_the_samples_it_is_the_solution(double, triple):
     np.testing.assert_allclose(pt.acceleration, sol.u, atol=1e-11)  # q'' = u
     np.testing.assert_allclose(pt.x, sol.x, atol=1e-13)
     np.testing.assert_allclose(pt.u, sol.u, atol=1e-13)
+    for a, b in zip(interpolate.at_samples(traj), pt, strict=True):  # the NumPy twin
+        np.testing.assert_allclose(a, b, atol=1e-12)
     sol, traj = triple
     pt = interpolate.evaluate(traj, sol.t)
     np.testing.assert_allclose(pt.velocity, sol.x[:, 1:2], atol=1e-12)  # x = (q, q', q'')
@@ -120,6 +122,7 @@ def test_zero_order_hold_is_exact_between_samples():
     sol = lqt.Solution(t=jnp.asarray(DT * np.arange(N + 1)), x=jnp.stack([q, v], -1),
                        u=jnp.asarray(u), y=None, h=None, G=None, R=None, cost=None)
     traj = interpolate.from_solution(sol, system, method="discrete")
+    np.testing.assert_allclose(interpolate.at_samples(traj).acceleration, u, atol=1e-14)
     k = np.arange(N)
     for s in (0.1, 0.5, 0.9):
         pt = interpolate.evaluate(traj, DT * (k + s))
