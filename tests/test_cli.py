@@ -422,3 +422,25 @@ def test_waypoint_errors_exit_2(tmp_path, old_out, capsys, no_solve, text, optio
     assert err.startswith("lqtjax generate: error: ") and message in err, err
     assert err.count("\n") == 1
     assert_untouched(old_out)
+
+
+@pytest.mark.parametrize("kind", ["json", "npz"])
+def test_example_as_json_and_npz(tmp_path, example_run, kind):
+    """The same waypoints as JSON rows or NPZ arrays give the same trajectories as the CSV."""
+    _, want = example_run
+    table = formats.read_csv(formats.example_waypoints())
+    rows = [(pid, t, *pt) for pid, path in zip(table.path_ids, table.paths, strict=True)
+            for t, pt in zip(path.t, path.points, strict=True)]
+    path = tmp_path / f"w.{kind}"
+    if kind == "json":
+        path.write_text(json.dumps([dict(path_id=r[0], t=r[1], x=r[2], y=r[3]) for r in rows]))
+    else:
+        np.savez(path, path_id=[r[0] for r in rows], t=[r[1] for r in rows],
+                 points=[r[2:] for r in rows], axes=["x", "y"])
+    out = tmp_path / "out"
+    assert cli.main(["generate", "--input", str(path), "--out", str(out), "--dt", EXAMPLE_DT,
+                     "--q", "1e4,5e3"]) == 0
+    got = np.load(out / "trajectories.npz")
+    for name in ("reference", "mask", "length", "u", "f"):
+        np.testing.assert_array_equal(got[name], want[name])
+    assert json.loads(str(got["metadata"]))["input"]["format"] == f"{kind} waypoints"
