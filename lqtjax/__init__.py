@@ -12,15 +12,19 @@ from lqtjax import (
     are,
     baselines,
     batch,
+    formats,
+    interpolate,
     laws,
     metrics,
     plotting,
     references,
     systems,
+    waypoints,
 )
 from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
 from lqtjax.discretize import zoh
+from lqtjax.interpolate import Trajectory
 from lqtjax.riccati import RiccatiSolution
 from lqtjax.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.systems import LinearSystem, rest_state
@@ -47,12 +51,15 @@ __all__ = [
     "LinearSystem",
     "RiccatiSolution",
     "Solution",
+    "Trajectory",
     "Weights",
     "are",
     "baselines",
     "batch",
     "check",
     "feedforward",
+    "formats",
+    "interpolate",
     "laws",
     "metrics",
     "mjx_control",
@@ -68,5 +75,6 @@ __all__ = [
     "status_messages",
     "systems",
     "tuning",
+    "waypoints",
     "zoh",
 ]
