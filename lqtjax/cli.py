@@ -464,12 +464,13 @@ def _generate(args) -> int:
         x0 = np.broadcast_to(x0, (*batch, n)).reshape(-1, n)
     n_refs = math.prod(batch)
     need = solve_memory_bytes(n_refs, samples, n, m, p, 8 if args.x64 else 4, args.method)
-    if need > args.max_memory:
-        where = f"--input {args.input}" if args.input is not None else "--dt"
-        raise ValueError(
-            f"{where}: solving {n_refs} reference(s) of {samples} samples x {p} axes needs about "
-            f"{_size(need)}, more than --max-memory {_size(args.max_memory)}: split the batch "
-            "into smaller files, use fewer samples (a larger dt), or raise --max-memory")
+    chunked = args.chunk_size is not None or need > args.max_memory
+    if chunked:
+        plan = _chunk_plan(args, n_refs, samples, n, m, p)  # raises if one reference is too big
+        if wanted != ["npz"]:
+            raise ValueError(f"--format {args.format}: per-path exports need the whole batch in "
+                             "memory; chunked runs write chunks/*.npz (read them with "
+                             "lqt.batch.load_results), so use --format npz or raise --max-memory")
     read_s = time.perf_counter() - start
 
     import lqtjax as lqt
@@ -481,6 +482,12 @@ def _generate(args) -> int:
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
                                   dtype=dtype)
     flat = reference.reshape(-1, samples, p)
+    if chunked:
+        meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method,
+                                 horizon=args.horizon, weights=weights, n_samples=samples,
+                                 source=inputs.source, dtype=np.dtype(dtype).name,
+                                 extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
+        return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start)
     res = solver.solve_chunk(flat, x0)
     shared = solver.shared()
     point = interpolate.at_samples(interpolate.Trajectory(
@@ -529,6 +536,65 @@ def _generate(args) -> int:
         "peak_control": float(np.abs(res["u"]).max()),
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
         "preview_shows": preview, "exports": exports,
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _chunk_plan(args, n_refs, samples, n, m, p):
+    """Chunks for ``--chunk-size`` or, above ``--max-memory``, from the memory budget."""
+    import jax
+
+    from lqtjax import batch as lqt_batch
+
+    n_devices = len(jax.local_devices())
+    if args.chunk_size is not None:
+        if args.chunk_size < 1:
+            raise ValueError(f"--chunk-size must be a positive integer, got {args.chunk_size}")
+        size = min(args.chunk_size, n_refs)
+        return lqt_batch.ChunkPlan(size, -(-n_refs // size))
+    fixed, per_ref = lqt_batch.solve_memory(samples, n, m, p, 8 if args.x64 else 4, args.method)
+    try:
+        return lqt_batch.plan_chunks(n_refs, per_ref, args.max_memory, n_devices=n_devices,
+                                     fixed_bytes=fixed)
+    except ValueError as err:
+        where = f"--input {args.input}" if args.input is not None else "--dt"
+        raise ValueError(
+            f"{where}: one reference of {samples} samples x {p} axes does not fit --max-memory "
+            f"{_size(args.max_memory)} ({err}): use fewer samples (a larger dt) or raise "
+            "--max-memory") from None
+
+
+def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start):
+    """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run."""
+    from lqtjax import batch as lqt_batch
+
+    samples = flat.shape[1]
+    mask = inputs.mask.reshape(-1, samples)
+    length = inputs.length.reshape(-1)
+    extras = (mask, length) if x0 is None else (mask, length, x0)
+
+    def solve_chunk(refs, mask_c, length_c, *x0_c):
+        res = dict(solver.solve_chunk(np.asarray(refs), *(np.asarray(a) for a in x0_c)))
+        return {**res, **solver.shared(), "reference": np.asarray(refs),
+                "mask": np.asarray(mask_c), "length": np.asarray(length_c)}
+
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = lqt_batch.run_chunks(
+        solve_chunk, flat, out, chunk_size=plan.chunk_size, metadata=meta, extras=extras,
+        shared=("t", "G"), progress=not args.no_progress, shard=False,
+        resume=not args.no_resume)
+    solve_s = time.perf_counter() - start
+    with AtomicFiles(out) as files:
+        with open(files.stage("metadata.json"), "w") as f:
+            json.dump(meta, f, indent=2)
+    summary = {
+        "source": inputs.source.get("path") or inputs.source["format"],
+        "references": int(flat.shape[0]), "samples": samples, "chunked": True,
+        "chunk_size": plan.chunk_size, "chunks": plan.n_chunks,
+        "complete": bool(getattr(manifest, "complete", True)),
+        "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
+        "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
     }
     print(json.dumps(summary, indent=2))
     return 0
@@ -606,8 +672,15 @@ def build_parser() -> argparse.ArgumentParser:
     gen.add_argument("--x64", action="store_true", help="solve in float64")
     budget = default_memory_budget()
     gen.add_argument("--max-memory", type=parse_size, default=budget, metavar="SIZE",
-                     help="refuse a solve estimated to need more memory than this, e.g. 8G or "
-                          f"'none' (default: a quarter of physical memory, {_size(budget)})")
+                     help="memory budget of one solve, e.g. 8G or 'none'; a larger batch is "
+                          "solved in chunks that fit (default: a quarter of physical memory, "
+                          f"{_size(budget)})")
+    gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
+                     help="solve in chunks of B references under OUT/chunks with a manifest, "
+                          "resumable (default: chunks only when the batch exceeds --max-memory)")
+    gen.add_argument("--no-resume", action="store_true",
+                     help="with chunks: start afresh instead of keeping finished chunks")
+    gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(func=_generate)
     rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
     rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")

@@ -174,7 +174,7 @@ def test_memory_budget_refuses_before_solving(tmp_path, old_out, capsys, no_solv
                      "--max-memory", "64K"]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"lqtjax generate: error: --input {tmp_path / 'in.npz'}: ")
-    assert "MiB" in err and "--max-memory" in err and "split the batch" in err
+    assert "--max-memory" in err and "does not fit" in err
     assert_untouched(old_out)
 
 
@@ -444,3 +444,24 @@ def test_example_as_json_and_npz(tmp_path, example_run, kind):
     for name in ("reference", "mask", "length", "u", "f"):
         np.testing.assert_array_equal(got[name], want[name])
     assert json.loads(str(got["metadata"]))["input"]["format"] == f"{kind} waypoints"
+
+
+def test_chunked_equals_whole_and_resumes(tmp_path, example_run, capsys):
+    """--chunk-size: chunks under OUT/chunks equal the one-piece run; a rerun computes nothing."""
+    from lqtjax import batch
+
+    _, want = example_run
+    out = tmp_path / "chunked"
+    argv = ["generate", "--input", str(formats.example_waypoints()), "--out", str(out),
+            "--dt", EXAMPLE_DT, "--q", "1e4,5e3", "--chunk-size", "2", "--no-progress"]
+    assert cli.main(argv) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["chunked"] and summary["complete"] and summary["chunk_size"] == 2
+    got = batch.load_results(out)
+    for name in ("reference", "mask", "length", "x", "u", "f", "h", "cost", "G", "t"):
+        np.testing.assert_allclose(got[name], want[name], rtol=1e-6, atol=1e-6, err_msg=name)
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").iterdir()}
+    assert cli.main(argv) == 0  # resume: everything is finished already
+    capsys.readouterr()
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "chunks").iterdir()} == stamps
+    assert json.loads((out / "metadata.json").read_text())["dt"] == float(EXAMPLE_DT)
