@@ -214,9 +214,10 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             ``"infinite_paper"``: the same gain with the paper's ``h(t_f) = 0`` (43), which
             releases the reference near the end. S does not enter an infinite-horizon design but
             still enters ``cost``.
-        strategy: ``"sequential"`` (``lax.scan``), ``"parallel"`` (``lax.associative_scan``,
-            O(log N) depth) or ``"auto"`` (parallel on GPU/TPU, sequential on CPU). Both give
-            the same solution to rounding.
+        strategy: ``"sequential"`` (``lax.scan``), ``"blocked"`` (two-level scans,
+            O(sqrt N) depth, compiles like sequential), ``"parallel"``
+            (``lax.associative_scan``, O(log N) depth) or ``"auto"`` (parallel on GPU/TPU,
+            sequential on CPU; README, "Strategies"). All give the same solution to rounding.
         outputs: the fields to compute, from ``("x", "u", "y", "h", "G", "R", "cost")``;
             the others are ``None`` (the cost and u cost extra work; ask only for what you use).
 
