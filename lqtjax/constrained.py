@@ -1,0 +1,670 @@
+"""Hard limits: constrained LQT for the discrete (zero-order-hold) method, solved by ADMM.
+
+The problem is the exact ZOH tracking problem of ``method="discrete"`` (:class:`lqtjax.schemes.
+Discrete`) with box limits on linear functions of the state and the input:
+
+    min  1/2 e_N' S e_N + dt/2 sum_{k<N} (e_k' Q e_k + u_k' P u_k),   e_k = r_k - D x_k
+    s.t. x_{k+1} = Ad x_k + Bd u_k,  x_0 given,
+         lower <= Cx x_k + Cu u_k <= upper         (k = 0..N-1, the stage limits),
+         lower <= Cx x_N <= upper                  (k = N, the rows of the limits with Cu = 0),
+         t_lower <= Ct x_N - target <= t_upper     (optional terminal rows, per path).
+
+It is a convex QP. It is solved by the OSQP splitting (Stellato et al., Math. Prog. Comp. 2020)
+``z = C w``, ``z`` in the box, with the dynamics kept exact inside the ``w`` step: each
+iteration is an LQ tracking solve whose quadratic part (the state weight ``dt D'QD + ρ Cx'Cx``,
+cross term ``ρ Cx'Cu``, input weight ``dt P + ρ Cu'Cu``) never changes, so one Riccati
+factorisation (a reverse ``lax.scan``) serves every iteration and every path; only the linear
+terms (from the reference and from ``z - y/ρ``) change, and each iteration is one reverse and
+one forward ``lax.scan`` of matrix-vector products. The loop is a ``lax.while_loop`` stopped on
+the OSQP primal and dual residuals (checked every ``check_every`` iterations), batched over
+references with ``vmap`` (each path keeps its own iteration count and status), warm-startable
+from a previous ``(z, y)``. The limit rows are scaled by their bounds, so the residuals and
+``violation`` are relative to the bounds.
+
+The ``w`` returned (``x``, ``u``) satisfies the dynamics exactly; the bounds hold to the primal
+residual. ``feasible`` is True where the iteration converged and no bound is violated by more
+than ``FEASIBLE_VIOLATION`` (relative). A path whose QP has no solution (only possible with
+terminal rows, or an ``x0`` outside the limits) is detected by the OSQP primal infeasibility
+certificate (``status == PRIMAL_INFEASIBLE``).
+
+Gradients: the ``while_loop`` solve is not reverse-differentiable. ``Settings(unrolled=True)``
+runs the same iteration as a ``lax.scan`` of ``max_iter`` iterations (frozen per path once
+converged), differentiable in forward and reverse mode by unrolling: the gradient is that of the
+computed iterate, which tends to the derivative of the QP solution as the iterate converges
+(tested against finite differences of the converged solution).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array, lax
+from jax.typing import ArrayLike
+
+from lqtjax.discretize import zoh
+from lqtjax.systems import LinearSystem
+from lqtjax.weights import Weights, as_matrices
+
+SOLVED, MAX_ITER, PRIMAL_INFEASIBLE, NON_FINITE = 0, 1, 2, 3
+STATUS_NAMES = {SOLVED: "solved", MAX_ITER: "max_iter reached", PRIMAL_INFEASIBLE:
+                "primal infeasible (certificate)", NON_FINITE: "non-finite iterate"}
+FEASIBLE_VIOLATION = 1e-3  # relative bound violation under which a path is called feasible
+
+
+class Limits(NamedTuple):
+    """Box limits ``lower <= Cx x_k + Cu u_k <= upper`` at every step (rows with ``Cu = 0``
+    also at ``k = N``). Infinite bounds are allowed (an open side).
+
+    Attributes:
+        Cx: ``(c, n)``.
+        Cu: ``(c, m)``.
+        lower: ``(c,)``.
+        upper: ``(c,)``.
+    """
+
+    Cx: Array
+    Cu: Array
+    lower: Array
+    upper: Array
+
+
+class Terminal(NamedTuple):
+    """Terminal rows ``lower <= C x_N - target <= upper``.
+
+    Attributes:
+        C: ``(t, n)``.
+        target: ``(..., t)`` per path (broadcast against the batch of references).
+        lower: ``(t,)``.
+        upper: ``(t,)``.
+    """
+
+    C: Array
+    target: Array
+    lower: Array
+    upper: Array
+
+
+class Settings(NamedTuple):
+    """ADMM settings (static: a change compiles anew).
+
+    Attributes:
+        rho: ADMM step ρ in the bound-scaled constraint space, relative to ``rho_scale``
+            (:func:`default_rho_scale`); fixed, so the factorisation is shared.
+        alpha: over-relaxation in (0, 2).
+        eps_abs, eps_rel: OSQP stopping tolerances: primal in bound-scaled units (bounds are
+            ±1); dual relative to the largest term of the reduced gradient (both add).
+        eps_pinf: tolerance of the primal infeasibility certificate.
+        max_iter: iteration limit.
+        check_every: iterations between residual checks.
+        unrolled: ``lax.scan`` of ``max_iter`` iterations (differentiable) instead of a
+            ``lax.while_loop``.
+    """
+
+    rho: float = 0.1
+    alpha: float = 1.6
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    eps_pinf: float = 1e-5
+    max_iter: int = 4000
+    check_every: int = 10
+    unrolled: bool = False
+
+
+DEFAULT_SETTINGS = Settings()
+
+
+class WarmStart(NamedTuple):
+    """ADMM splitting variables; pass ``sol.warm`` back to warm-start a nearby problem.
+
+    Attributes:
+        z: ``(..., N, c)`` stage rows (scaled). y: ``(..., N, c)`` their multipliers (scaled).
+        zN: ``(..., c_N)`` final rows. yN: ``(..., c_N)``.
+    """
+
+    z: Array
+    y: Array
+    zN: Array
+    yN: Array
+
+
+class ConstrainedSolution(NamedTuple):
+    """Result of :func:`solve_constrained` (leading ``...`` = the batch of references).
+
+    Attributes:
+        x: ``(..., N+1, n)`` states. u: ``(..., N+1, m)`` controls, ``u_N = u_{N-1}``.
+        y: ``(..., N+1, p)`` outputs ``D x``.
+        iterations: ``(...,)`` ADMM iterations run.
+        primal_residual, dual_residual: ``(...,)`` OSQP residuals at the end (scaled units).
+        violation: ``(...,)`` largest bound violation, relative to the bound.
+        feasible: ``(...,)`` bool: converged and ``violation <= FEASIBLE_VIOLATION``.
+        status: ``(...,)`` int: ``SOLVED``, ``MAX_ITER``, ``PRIMAL_INFEASIBLE``, ``NON_FINITE``.
+        warm: ``WarmStart`` for the next solve.
+        scale: ``(...,)`` time-scaling factor applied (1 unless from :func:`time_scale`); the
+            samples are ``scale * dt`` apart.
+    """
+
+    x: Array
+    u: Array
+    y: Array
+    iterations: Array
+    primal_residual: Array
+    dual_residual: Array
+    violation: Array
+    feasible: Array
+    status: Array
+    warm: WarmStart
+    scale: Array
+
+
+class _Rows(NamedTuple):
+    """Constraint rows scaled by their bounds: stage ``z_k = Cx x_k + Cu u_k`` and final
+    ``zN = CN x_N - target`` (limits rows with ``Cu = 0``, then terminal rows)."""
+
+    Cx: Array
+    Cu: Array
+    lo: Array
+    hi: Array
+    CN: Array
+    loN: Array
+    hiN: Array
+    sN: Array  # (c_N,) scales of the final rows (to scale a per-path target)
+
+
+class _Factor(NamedTuple):
+    """The shared Riccati factorisation of the ADMM w-step (module docstring)."""
+
+    Ad: Array
+    Bd: Array
+    K: Array  # (N, m, n) u_k = K_k x_k + k_k
+    Hinv: Array  # (N, m, m) (Ru + Bd' P_{k+1} Bd)^-1
+    Acl: Array  # (N, n, n) Ad + Bd K_k
+
+
+def status_messages(status: ArrayLike) -> list[str]:
+    """Readable names of the distinct status codes present in ``status``."""
+    return [STATUS_NAMES[int(s)] for s in np.unique(np.asarray(status))]
+
+
+def _scales(lo, hi):
+    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
+    big = jnp.maximum(jnp.where(jnp.isfinite(lo), jnp.abs(lo), 0.0),
+                      jnp.where(jnp.isfinite(hi), jnp.abs(hi), 0.0))
+    return jnp.where(big > 0, big, 1.0)
+
+
+def _rows(limits: Limits, terminal: Terminal | None, n: int, dtype) -> _Rows:
+    s = _scales(limits.lower, limits.upper)
+    Cx, Cu = limits.Cx / s[:, None], limits.Cu / s[:, None]
+    lo, hi = limits.lower / s, limits.upper / s
+    state_rows = np.flatnonzero(~np.any(np.asarray(limits.Cu) != 0, axis=1))
+    CN, loN, hiN, sN = Cx[state_rows], lo[state_rows], hi[state_rows], s[state_rows]
+    if terminal is not None:
+        st = _scales(terminal.lower, terminal.upper)
+        CN = jnp.concatenate([CN, terminal.C / st[:, None]])
+        loN = jnp.concatenate([loN, terminal.lower / st])
+        hiN = jnp.concatenate([hiN, terminal.upper / st])
+        sN = jnp.concatenate([sN, st])
+    cast = lambda a: jnp.asarray(a, dtype).reshape(a.shape)  # noqa: E731
+    return _Rows(*(cast(a) for a in (Cx, Cu, lo, hi, CN.reshape(-1, n), loN, hiN, sN)))
+
+
+def default_rho_scale(system: LinearSystem, W: Weights, rows: _Rows, dt) -> Array:
+    """The unit of ``Settings.rho``: ``dt |D'QD| / |Cx|^2`` (state-row curvature of the cost
+    per unit of ρ C'C), or ``dt |P| / |Cu|^2`` when the limits bind no state."""
+    cq = jnp.sum(rows.Cx**2) + jnp.sum(rows.Cu**2)
+    return dt * (jnp.linalg.norm(system.D.T @ W.Q @ system.D, 2) + jnp.linalg.norm(W.P, 2)) \
+        / jnp.maximum(cq / max(rows.Cx.shape[0], 1), 1e-30)
+
+
+def _factor(system: LinearSystem, W: Weights, rows: _Rows, rho, dt, N: int) -> _Factor:
+    """Riccati pass of the w-step: reverse ``lax.scan`` over N steps, time-invariant data."""
+    A, B, D = system
+    Ad, Bd = zoh(A, B, dt)
+    Qx = dt * D.T @ W.Q @ D + rho * rows.Cx.T @ rows.Cx
+    Ru = dt * W.P + rho * rows.Cu.T @ rows.Cu
+    Nxu = rho * rows.Cx.T @ rows.Cu
+    PN = D.T @ W.S @ D + rho * rows.CN.T @ rows.CN
+
+    def step(Pk1, _):
+        BP = Bd.T @ Pk1
+        H = Ru + BP @ Bd
+        Hux = Nxu.T + BP @ Ad
+        Hinv = jnp.linalg.inv(0.5 * (H + H.T))
+        K = -Hinv @ Hux
+        Pk = Qx + Ad.T @ Pk1 @ Ad + Hux.T @ K
+        return 0.5 * (Pk + Pk.T), (K, Hinv, Ad + Bd @ K)
+
+    _, (K, Hinv, Acl) = lax.scan(step, PN, None, length=N, reverse=True)
+    return _Factor(Ad, Bd, K, Hinv, Acl)
+
+
+def _lq(f: _Factor, x0, qx, qu, qN):
+    """Linear part of the w-step: reverse pass for the feedforward, forward pass for x, u.
+
+    ``qx (N, n)``, ``qu (N, m)``, ``qN (n,)`` linear cost terms; returns ``x (N+1, n)``,
+    ``u (N, m)``.
+    """
+
+    def back(p, xs):
+        K, Hinv, Acl, qx_k, qu_k = xs
+        hu = qu_k + f.Bd.T @ p
+        return qx_k + K.T @ qu_k + Acl.T @ p, -Hinv @ hu
+
+    _, kff = lax.scan(back, qN, (f.K, f.Hinv, f.Acl, qx, qu), reverse=True)
+
+    def fwd(x, xs):
+        K, k = xs
+        u = K @ x + k
+        return f.Ad @ x + f.Bd @ u, (x, u)
+
+    xN, (x, u) = lax.scan(fwd, x0, (f.K, kff))
+    return jnp.concatenate([x, xN[None]]), u
+
+
+def _costates(f: _Factor, a, b, aN):
+    """Reduced gradients ``g_k = b_k + Bd' λ_{k+1}``, ``λ_k = a_k + Ad' λ_{k+1}``, ``λ_N = aN``
+    (columns stacked: several gradients in one reverse scan). ``a (N, n, j)``, ``b (N, m, j)``."""
+
+    def back(lam, xs):
+        a_k, b_k = xs
+        return a_k + f.Ad.T @ lam, b_k + f.Bd.T @ lam
+
+    _, g = lax.scan(back, aN, (a, b), reverse=True)
+    return g
+
+
+class _Iterate(NamedTuple):
+    warm: WarmStart  # unbatched inside the path solve
+    x: Array
+    u: Array
+    it: Array
+    status: Array  # -1 while running
+    prim: Array
+    dual: Array
+
+
+def _admm_step(f, rows, rho, alpha, ref, warm):
+    """One OSQP iteration: the w-step (an LQ solve on the shared factor), then z and y."""
+    qx_ref, qN_ref, x0, tgtN = ref
+    v, vN = warm.z - warm.y / rho, warm.zN - warm.yN / rho
+    qx = qx_ref - rho * v @ rows.Cx
+    qu = -rho * v @ rows.Cu
+    qN = qN_ref - rho * rows.CN.T @ (vN + tgtN)
+    x, u = _lq(f, x0, qx, qu, qN)
+    zt = x[:-1] @ rows.Cx.T + u @ rows.Cu.T
+    ztN = rows.CN @ x[-1] - tgtN
+    zr, zrN = alpha * zt + (1 - alpha) * warm.z, alpha * ztN + (1 - alpha) * warm.zN
+    z = jnp.clip(zr + warm.y / rho, rows.lo, rows.hi)
+    zN = jnp.clip(zrN + warm.yN / rho, rows.loN, rows.hiN)
+    new = WarmStart(z, warm.y + rho * (zr - z), zN, warm.yN + rho * (zrN - zN))
+    return new, x, u, zt, ztN
+
+
+def _inf(a):
+    return jnp.max(jnp.abs(a), initial=0.0)
+
+
+def _support(d, lo, hi):
+    return jnp.sum(jnp.where(d > 0, hi * d, 0.0) + jnp.where(d < 0, lo * d, 0.0))
+
+
+def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
+    """OSQP residuals and the primal infeasibility certificate after one step ``old -> new``.
+
+    Returns ``(prim, dual, status)`` with status -1 (continue), SOLVED, PRIMAL_INFEASIBLE or
+    NON_FINITE. The dual residual is the reduced gradient of the Lagrangian in u (one reverse
+    scan of the costate, three columns: cost, multipliers, multiplier step).
+    """
+    prim = jnp.maximum(_inf(zt - new.z), _inf(ztN - new.zN))
+    e = r - x @ D.T
+    dy, dyN = new.y - old.y, new.yN - old.yN
+    a = jnp.stack([-dt * e[:-1] @ (D.T @ W.Q).T, new.y @ rows.Cx, dy @ rows.Cx], axis=-1)
+    b = jnp.stack([dt * u @ W.P.T, new.y @ rows.Cu, dy @ rows.Cu], axis=-1)
+    aN = jnp.stack([-D.T @ W.S @ e[-1], rows.CN.T @ new.yN, rows.CN.T @ dyN], axis=-1)
+    g = _costates(f, a, b, aN)
+    gf, gy, gd = g[..., 0], g[..., 1], g[..., 2]
+    dual = _inf(gf + gy)
+    eps_p = s.eps_abs + s.eps_rel * jnp.maximum(jnp.maximum(_inf(zt), _inf(ztN)),
+                                                jnp.maximum(_inf(new.z), _inf(new.zN)))
+    # OSQP's eps_abs + eps_rel max(|Px|, |q|, |A'y|) in the reduced space, both parts relative
+    # (an absolute part would need a unit of the cost gradient)
+    Pu = dt * u @ W.P.T
+    eps_d = (s.eps_abs + s.eps_rel) * jnp.maximum(jnp.maximum(_inf(Pu), _inf(gf - Pu)), _inf(gy))
+    # certificate: A_u' dy ~ 0 and (hi - c0)' dy+ + (lo - c0)' dy- < 0, c0 = z(u = 0)
+    nd = jnp.maximum(_inf(dy), _inf(dyN))
+    c0dy = jnp.sum(dy * zt) + jnp.sum(dyN * ztN) - jnp.sum(gd * u)
+    supp = _support(dy, rows.lo, rows.hi) + _support(dyN, rows.loN, rows.hiN) - c0dy
+    infeasible = (nd > 0) & (_inf(gd) <= s.eps_pinf * nd) & (supp < -s.eps_pinf * nd)
+    finite = jnp.all(jnp.isfinite(x)) & jnp.isfinite(prim) & jnp.isfinite(dual)
+    status = jnp.where(~finite, NON_FINITE, jnp.where(
+        (prim <= eps_p) & (dual <= eps_d), SOLVED, jnp.where(infeasible, PRIMAL_INFEASIBLE, -1)))
+    return prim, dual, status.astype(jnp.int32)
+
+
+def _path_solve(f, rows, W, D, dt, rho, s: Settings, r, x0, tgtN, warm: WarmStart):
+    """ADMM for one reference ``r (N+1, p)``; returns ``(_Iterate, violation)``."""
+    ref = (-dt * r[:-1] @ (D.T @ W.Q).T, -D.T @ W.S @ r[-1], x0, tgtN)
+
+    def outer(c: _Iterate) -> _Iterate:
+        w = lax.fori_loop(0, s.check_every - 1,
+                          lambda _, w: _admm_step(f, rows, rho, s.alpha, ref, w)[0], c.warm)
+        new, x, u, zt, ztN = _admm_step(f, rows, rho, s.alpha, ref, w)
+        prim, dual, st = _check(f, rows, W, D, dt, rho, s, r, w, new, x, u, zt, ztN)
+        it = c.it + s.check_every
+        st = jnp.where((st < 0) & (it >= s.max_iter), MAX_ITER, st).astype(jnp.int32)
+        return _Iterate(new, x, u, it, st, prim, dual)
+
+    N, n, m = r.shape[0] - 1, x0.shape[0], rows.Cu.shape[1]
+    dtype = x0.dtype
+    init = _Iterate(warm, jnp.zeros((N + 1, n), dtype), jnp.zeros((N, m), dtype),
+                    jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
+                    jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype))
+    if s.unrolled:
+        def body(c, _):
+            new = outer(c)
+            return jax.tree.map(lambda a, b: jnp.where(c.status < 0, b, a), c, new), None
+
+        out, _ = lax.scan(body, init, None, length=-(-s.max_iter // s.check_every))
+    else:
+        out = lax.while_loop(lambda c: c.status < 0, outer, init)
+    zt = out.x[:-1] @ rows.Cx.T + out.u @ rows.Cu.T
+    ztN = rows.CN @ out.x[-1] - tgtN
+    viol = jnp.maximum(
+        _inf(jnp.maximum(jnp.maximum(rows.lo - zt, zt - rows.hi), 0.0)),
+        _inf(jnp.maximum(jnp.maximum(rows.loN - ztN, ztN - rows.hiN), 0.0)))
+    return out, viol
+
+
+def _solution(out: _Iterate, viol, D, batch, scale) -> ConstrainedSolution:
+    u = jnp.concatenate([out.u, out.u[:, -1:]], axis=1)
+    sh = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
+    feasible = (out.status == SOLVED) & (viol <= FEASIBLE_VIOLATION)
+    return ConstrainedSolution(
+        x=sh(out.x), u=sh(u), y=sh(out.x @ D.T), iterations=sh(out.it),
+        primal_residual=sh(out.prim), dual_residual=sh(out.dual), violation=sh(viol),
+        feasible=sh(feasible), status=sh(out.status),
+        warm=jax.tree.map(sh, out.warm), scale=sh(jnp.broadcast_to(scale, out.it.shape)))
+
+
+def _cold(rows: _Rows, B: int, N: int, dtype) -> WarmStart:
+    c, cN = rows.Cx.shape[0], rows.CN.shape[0]
+    z = jnp.zeros((B, N, c), dtype)
+    return WarmStart(z, z, jnp.zeros((B, cN), dtype), jnp.zeros((B, cN), dtype))
+
+
+def _one_dt(system, W, rows, dt, settings, r, x0, tgtN, warm):
+    rho = settings.rho * default_rho_scale(system, W, rows, dt)
+    f = _factor(system, W, rows, rho, dt, r.shape[0] - 1)
+    return _path_solve(f, rows, W, system.D, dt, rho, settings, r, x0, tgtN, warm)
+
+
+@jax.jit(static_argnames=("settings",))
+def _core(system, W, rows, dt, r, x0, tgtN, warm, settings):
+    rho = settings.rho * default_rho_scale(system, W, rows, dt)
+    f = _factor(system, W, rows, rho, dt, r.shape[1] - 1)  # shared by the batch
+    run = lambda r, x0, t, w: _path_solve(f, rows, W, system.D, dt, rho, settings,  # noqa: E731
+                                          r, x0, t, w)
+    return jax.vmap(run)(r, x0, tgtN, warm)
+
+
+class _Prepared(NamedTuple):
+    system: LinearSystem
+    W: Weights
+    rows: _Rows
+    r: Array  # (B, N+1, p)
+    x0: Array  # (B, n)
+    tgtN: Array  # (B, c_N) scaled
+    batch: tuple
+    dtype: object
+
+
+def _prepare(system, weights, reference, dt, limits, x0, terminal) -> _Prepared:
+    if not isinstance(system, LinearSystem):
+        raise TypeError(f"system must be an lqtjax.LinearSystem, got {type(system).__name__}")
+    if not isinstance(limits, Limits):
+        raise TypeError(f"limits must be a constrained.Limits, got {type(limits).__name__}")
+    if terminal is not None and not isinstance(terminal, Terminal):
+        raise TypeError(f"terminal must be a constrained.Terminal or None, got "
+                        f"{type(terminal).__name__}")
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not dt > 0:
+        raise ValueError(f"dt must be a positive float, got {dt!r}")
+    reference = jnp.asarray(reference)
+    dtype = jnp.result_type(reference, *system, float)
+    system = LinearSystem(*(jnp.asarray(a, dtype) for a in system))
+    n, m, p = system.n_states, system.n_inputs, system.n_outputs
+    if reference.ndim < 2 or reference.shape[-1] != p or reference.shape[-2] < 2:
+        raise ValueError(f"reference must have shape (..., N+1, {p}) with N >= 1 (D is "
+                         f"{p}x{n}), got {reference.shape}")
+    _check_limits(limits, n, m)
+    W = as_matrices(weights, p, m, dtype)
+    batch = reference.shape[:-2]
+    B = int(np.prod(batch, dtype=int))
+    r = reference.astype(dtype).reshape((B, *reference.shape[-2:]))
+    x0 = jnp.zeros((n,), dtype) if x0 is None else jnp.asarray(x0, dtype)
+    if x0.shape[-1:] != (n,):
+        raise ValueError(f"x0 must have shape (..., {n}), got {x0.shape}")
+    x0 = jnp.broadcast_to(x0, (*batch, n)).reshape(B, n)
+    rows = _rows(limits, terminal, n, dtype)
+    c_lim = rows.CN.shape[0] - (0 if terminal is None else terminal.C.shape[0])
+    tgt = jnp.zeros((B, c_lim), dtype)
+    if terminal is not None:
+        t = terminal.C.shape[0]
+        target = jnp.asarray(terminal.target, dtype)
+        if target.shape[-1:] != (t,):
+            raise ValueError(f"terminal.target must have shape (..., {t}), got {target.shape}")
+        target = jnp.broadcast_to(target, (*batch, t)).reshape(B, t) / rows.sN[c_lim:]
+        tgt = jnp.concatenate([tgt, target], axis=1)
+    return _Prepared(system, W, rows, r, x0, tgt, batch, dtype)
+
+
+def _check_limits(limits: Limits, n: int, m: int) -> None:
+    Cx, Cu = np.asarray(limits.Cx), np.asarray(limits.Cu)
+    lo, hi = np.asarray(limits.lower), np.asarray(limits.upper)
+    c = Cx.shape[0] if Cx.ndim == 2 else -1
+    if Cx.shape != (c, n) or Cu.shape != (c, m) or lo.shape != (c,) or hi.shape != (c,):
+        raise ValueError(f"limits must have Cx (c, {n}), Cu (c, {m}), lower (c,), upper (c,); "
+                         f"got {Cx.shape}, {Cu.shape}, {lo.shape}, {hi.shape}")
+    if c < 1:
+        raise ValueError("limits must have at least one row, got 0")
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
+        bad = np.flatnonzero(np.isnan(lo) | np.isnan(hi) | (lo > hi))
+        raise ValueError(f"limits need lower <= upper (no NaN); rows {bad.tolist()} have "
+                         f"lower {lo[bad].tolist()}, upper {hi[bad].tolist()}")
+
+
+def solve_constrained(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
+                      limits: Limits, x0: ArrayLike | None = None, *,
+                      terminal: Terminal | None = None, warm_start: WarmStart | None = None,
+                      settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
+    """Discrete (ZOH) LQT under box limits, by ADMM on one shared Riccati factorisation.
+
+    Args:
+        system: ``LinearSystem`` ``A (n, n)``, ``B (n, m)``, ``D (p, n)``.
+        weights: ``Weights(Q, P, S)`` as for :func:`lqtjax.solve` (the discrete cost ``J_d``).
+        reference: ``(..., N+1, p)`` samples ``dt`` apart; leading axes are a batch.
+        dt: sample period [s].
+        limits: :class:`Limits` (see :func:`derivative_limits`).
+        x0: ``(n,)`` or ``(..., n)`` initial states; default zeros.
+        terminal: optional :class:`Terminal` rows at ``t_N`` (see :func:`arrival`).
+        warm_start: ``sol.warm`` of a previous solve of the same shapes.
+        settings: :class:`Settings`.
+
+    Returns:
+        :class:`ConstrainedSolution`, batch shape that of ``reference``.
+    """
+    if not isinstance(settings, Settings):
+        raise TypeError(f"settings must be a constrained.Settings, got {type(settings).__name__}")
+    pr = _prepare(system, weights, reference, dt, limits, x0, terminal)
+    B, N = pr.r.shape[0], pr.r.shape[1] - 1
+    warm = _cold(pr.rows, B, N, pr.dtype) if warm_start is None else _warm(warm_start, pr)
+    with jax.default_matmul_precision("highest"):
+        out, viol = _core(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
+                          pr.tgtN, warm, settings)
+    return _solution(out, viol, pr.system.D, pr.batch, jnp.ones((), pr.dtype))
+
+
+def _warm(warm: WarmStart, pr: _Prepared) -> WarmStart:
+    if not isinstance(warm, WarmStart):
+        raise TypeError(f"warm_start must be a WarmStart (sol.warm), got {type(warm).__name__}")
+    B, N = pr.r.shape[0], pr.r.shape[1] - 1
+    c, cN = pr.rows.Cx.shape[0], pr.rows.CN.shape[0]
+    want = ((B, N, c), (B, N, c), (B, cN), (B, cN))
+    out = []
+    for name, a, shape in zip(WarmStart._fields, warm, want, strict=True):
+        a = jnp.asarray(a, pr.dtype)
+        if a.size != int(np.prod(shape)):
+            raise ValueError(f"warm_start.{name} must have {shape[1:]} per path for "
+                             f"{B} paths, got shape {a.shape}")
+        out.append(a.reshape(shape))
+    return WarmStart(*out)
+
+
+def _per_output(name, value, p, dtype):
+    v = np.broadcast_to(np.asarray(value, dtype=float), (p,)) if np.ndim(value) <= 1 else None
+    if v is None or np.any(~(v > 0)):
+        raise ValueError(f"{name} must be positive, a scalar or ({p},) per output; got {value!r}")
+    return jnp.asarray(v, dtype)
+
+
+def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
+                      umax=None) -> Limits:
+    """Symmetric limits on the output's 1st/2nd/3rd time derivatives and on u, per axis.
+
+    The i-th derivative of ``y = D x`` is ``D A^i x + D A^{i-1} B u`` when the Markov parameters
+    ``D A^j B`` vanish for ``j < i - 1`` (a chain of integrators: velocity and acceleration for
+    the double integrator, where acceleration is u; also jerk for a triple integrator).
+
+    Args:
+        system: the plant.
+        vmax, amax, jmax: ``()`` or ``(p,)`` positive bounds on ``|y'|``, ``|y''|``, ``|y'''|``.
+        umax: ``()`` or ``(m,)`` positive bound on ``|u|``.
+
+    Returns:
+        :class:`Limits` with one row per bounded axis.
+
+    Raises:
+        ValueError: a derivative that depends on derivatives of u (relative degree too low:
+            e.g. jerk of the double integrator), or a non-positive bound.
+    """
+    A, B, D = (np.asarray(a, dtype=float) for a in system)
+    n, m, p = A.shape[0], B.shape[1], D.shape[0]
+    dtype = jnp.result_type(*system, float)
+    rows_x, rows_u, bounds = [], [], []
+    for i, (name, bound) in enumerate((("vmax", vmax), ("amax", amax), ("jmax", jmax)), 1):
+        if bound is None:
+            continue
+        b = _per_output(name, bound, p, dtype)
+        for j in range(i - 1):
+            markov = D @ np.linalg.matrix_power(A, j) @ B
+            if np.any(np.abs(markov) > 1e-12 * max(1.0, np.abs(markov).max())):
+                raise ValueError(f"{name}: derivative {i} of the output depends on derivative "
+                                 f"{i - 1 - j} of u (D A^{j} B != 0); use a plant with more "
+                                 f"integrators (state {n}, input {m})")
+        rows_x.append(D @ np.linalg.matrix_power(A, i))
+        rows_u.append(D @ np.linalg.matrix_power(A, i - 1) @ B)
+        bounds.append(b)
+    if umax is not None:
+        rows_x.append(np.zeros((m, n)))
+        rows_u.append(np.eye(m))
+        bounds.append(_per_output("umax", umax, m, dtype))
+    if not bounds:
+        raise ValueError("derivative_limits needs at least one of vmax, amax, jmax, umax")
+    b = jnp.concatenate(bounds)
+    return Limits(jnp.asarray(np.concatenate(rows_x), dtype),
+                  jnp.asarray(np.concatenate(rows_u), dtype), -b, b)
+
+
+def arrival(system: LinearSystem, reference: ArrayLike, tol=1e-3, order: int | None = None
+            ) -> Terminal:
+    """Terminal rows "at ``r_N`` and at rest": ``|D A^i x_N - [r_N if i = 0 else 0]| <= tol``.
+
+    Args:
+        system: the plant.
+        reference: ``(..., N+1, p)``; its last sample is the target.
+        tol: ``()`` or ``(order + 1,)`` tolerance per derivative (position, velocity, ...).
+        order: derivatives held at zero; default ``n // p - 1`` (a chain of integrators).
+
+    Returns:
+        :class:`Terminal` with ``(order + 1) p`` rows.
+    """
+    A, D = np.asarray(system.A, dtype=float), np.asarray(system.D, dtype=float)
+    p, n = D.shape
+    order = n // p - 1 if order is None else order
+    dtype = jnp.result_type(*system, float)
+    tol = np.broadcast_to(np.asarray(tol, dtype=float), (order + 1,))
+    if np.any(~(tol > 0)):
+        raise ValueError(f"tol must be positive, got {tol.tolist()}")
+    C = np.concatenate([D @ np.linalg.matrix_power(A, i) for i in range(order + 1)])
+    rN = jnp.asarray(reference, dtype)[..., -1, :]
+    target = jnp.concatenate([rN] + [jnp.zeros_like(rN)] * order, axis=-1)
+    t = jnp.asarray(np.repeat(tol, p), dtype)
+    return Terminal(jnp.asarray(C, dtype), target, -t, t)
+
+
+def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
+               limits: Limits, x0: ArrayLike | None = None, *, tol=1e-3,
+               max_deviation: float | None = None, s_max: float = 8.0, steps: int = 10,
+               settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
+    """Slow each path down by the smallest factor ``s >= 1`` that makes its timing feasible.
+
+    The reference keeps its samples and its period becomes ``s dt`` (the path stretched in time
+    by ``s``; resample the result at ``dt`` if needed). A timing is feasible when the
+    constrained solve with the terminal rows of :func:`arrival` (at the last sample and at rest
+    within ``tol`` at ``t_N``) converges with every bound held (``feasible``) and, if
+    ``max_deviation`` is given, the time-aligned tracking error ``max_k |y_k - r_k|`` is at most
+    ``max_deviation``. ``s`` is found per path by bisection on ``log s`` in ``[1, s_max]``
+    (``steps`` halvings, warm-started from the last feasible solve), so it is within a factor
+    ``s_max**(2**-steps)`` above the smallest feasible factor if feasibility is monotone in
+    ``s``. Paths infeasible even at ``s_max`` come back with ``scale = s_max`` and
+    ``feasible = False``.
+
+    Returns:
+        :class:`ConstrainedSolution` at the chosen factor (``scale``, per path).
+    """
+    if not s_max >= 1:
+        raise ValueError(f"s_max must be >= 1, got {s_max!r}")
+    if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"steps must be a non-negative int, got {steps!r}")
+    term = arrival(system, reference, tol)
+    pr = _prepare(system, weights, reference, dt, limits, x0, term)
+    B, N = pr.r.shape[0], pr.r.shape[1] - 1
+    md = jnp.inf if max_deviation is None else max_deviation
+    with jax.default_matmul_precision("highest"):
+        out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
+                               pr.tgtN, _cold(pr.rows, B, N, pr.dtype),
+                               jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
+                               settings, steps)
+    sol = _solution(out, viol, pr.system.D, pr.batch, s)
+    return sol._replace(feasible=sol.feasible & _deviation_ok(sol.y, reference, md))
+
+
+def _deviation_ok(y, r, md):
+    return jnp.max(jnp.linalg.norm(y - r, axis=-1), axis=-1) <= md
+
+
+@jax.jit(static_argnames=("settings", "steps"))
+def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps):
+    def one(r, x0, tgt, w0):
+        def solve_at(sc, w):
+            out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w)
+            ok = (out.status == SOLVED) & (viol <= FEASIBLE_VIOLATION)
+            return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md)
+
+        _, _, ok1 = solve_at(jnp.ones_like(dt), w0)
+
+        def bisect(_, c):
+            lo, hi, w = c
+            mid = jnp.sqrt(lo * hi)
+            out, _, ok = solve_at(mid, w)
+            w = jax.tree.map(lambda a, b: jnp.where(ok, a, b), out.warm, w)
+            return jnp.where(ok, lo, mid), jnp.where(ok, mid, hi), w
+
+        _, hi, w = lax.fori_loop(0, steps, bisect, (jnp.ones_like(dt), s_max, w0))
+        s = jnp.where(ok1, 1.0, hi)
+        out, viol, _ = solve_at(s, w)
+        return out, viol, s
+
+    return jax.vmap(one)(r, x0, tgtN, warm)
