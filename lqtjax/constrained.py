@@ -91,8 +91,9 @@ class Settings(NamedTuple):
     """ADMM settings (static: a change compiles anew).
 
     Attributes:
-        rho: ADMM step ρ in the bound-scaled constraint space, relative to ``rho_scale``
-            (:func:`default_rho_scale`); fixed, so the factorisation is shared.
+        rho: ADMM step, relative: row i gets ``rho / (a_i' H^-1 a_i)``
+            (:func:`row_curvatures`); fixed, so the factorisation is shared.
+        rho_terminal: factor on ρ for the terminal rows.
         alpha: over-relaxation in (0, 2).
         eps_abs, eps_rel: OSQP stopping tolerances: primal in bound-scaled units (bounds are
             ±1); dual relative to the largest term of the reduced gradient (both add).
@@ -103,12 +104,13 @@ class Settings(NamedTuple):
             ``lax.while_loop``.
     """
 
-    rho: float = 0.1
+    rho: float = 10.0
+    rho_terminal: float = 30.0
     alpha: float = 1.6
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
     eps_pinf: float = 1e-5
-    max_iter: int = 4000
+    max_iter: int = 10000
     check_every: int = 10
     unrolled: bool = False
 
@@ -171,6 +173,8 @@ class _Rows(NamedTuple):
     loN: Array
     hiN: Array
     sN: Array  # (c_N,) scales of the final rows (to scale a per-path target)
+    relN: Array  # (c_N,) factor from a final row's scaled units to units of its bound
+    termN: Array  # (c_N,) 1.0 on terminal rows, 0.0 on limit rows
 
 
 class _Factor(NamedTuple):
@@ -200,33 +204,60 @@ def _rows(limits: Limits, terminal: Terminal | None, n: int, dtype) -> _Rows:
     Cx, Cu = limits.Cx / s[:, None], limits.Cu / s[:, None]
     lo, hi = limits.lower / s, limits.upper / s
     state_rows = np.flatnonzero(~np.any(np.asarray(limits.Cu) != 0, axis=1))
-    CN, loN, hiN, sN = Cx[state_rows], lo[state_rows], hi[state_rows], s[state_rows]
+    CN, loN, hiN = Cx[state_rows], lo[state_rows], hi[state_rows]
+    sN, relN = jnp.ones(len(state_rows)), jnp.ones(len(state_rows))
+    termN = jnp.zeros(len(state_rows))
     if terminal is not None:
-        st = _scales(terminal.lower, terminal.upper)
-        CN = jnp.concatenate([CN, terminal.C / st[:, None]])
-        loN = jnp.concatenate([loN, terminal.lower / st])
-        hiN = jnp.concatenate([hiN, terminal.upper / st])
-        sN = jnp.concatenate([sN, st])
+        # terminal rows (tight tolerances) scaled to the mean norm of the stage rows, not by
+        # their bounds: ADMM converges badly on rows a thousand times longer than the others
+        mean = jnp.sqrt(jnp.mean(jnp.sum(Cx**2, 1) + jnp.sum(Cu**2, 1)))
+        a = jnp.linalg.norm(terminal.C, axis=1) / mean
+        a = jnp.where(a > 0, a, 1.0)
+        CN = jnp.concatenate([CN, terminal.C / a[:, None]])
+        loN = jnp.concatenate([loN, terminal.lower / a])
+        hiN = jnp.concatenate([hiN, terminal.upper / a])
+        sN = jnp.concatenate([sN, a])
+        relN = jnp.concatenate([relN, a / _scales(terminal.lower, terminal.upper)])
+        termN = jnp.concatenate([termN, jnp.ones(a.shape)])
     cast = lambda a: jnp.asarray(a, dtype).reshape(a.shape)  # noqa: E731
-    return _Rows(*(cast(a) for a in (Cx, Cu, lo, hi, CN.reshape(-1, n), loN, hiN, sN)))
+    return _Rows(*(cast(a) for a in (Cx, Cu, lo, hi, CN.reshape(-1, n), loN, hiN, sN, relN,
+                                     termN)))
 
 
-def default_rho_scale(system: LinearSystem, W: Weights, rows: _Rows, dt) -> Array:
-    """The unit of ``Settings.rho``: ``dt |D'QD| / |Cx|^2`` (state-row curvature of the cost
-    per unit of ρ C'C), or ``dt |P| / |Cu|^2`` when the limits bind no state."""
-    cq = jnp.sum(rows.Cx**2) + jnp.sum(rows.Cu**2)
-    return dt * (jnp.linalg.norm(system.D.T @ W.Q @ system.D, 2) + jnp.linalg.norm(W.P, 2)) \
-        / jnp.maximum(cq / max(rows.Cx.shape[0], 1), 1e-30)
+def row_curvatures(system: LinearSystem, W: Weights, rows: _Rows, dt, N: int):
+    """``a_i' H^-1 a_i`` for each (scaled) constraint row ``a_i`` in the reduced space of u,
+    ``H`` the Hessian of the cost alone: the stage rows at ``k = N // 2``, the final rows at N.
+
+    Each is the response of the row to a unit impulse on itself, one LQ solve on the factor of
+    the cost alone (``ρ = 0``); ``ρ_i = Settings.rho / (a_i' H^-1 a_i)`` balances the rows
+    (OSQP's aim ``ρ A H^-1 A' ≈ I`` on its diagonal). Returns ``((c,), (c_N,))``.
+    """
+    c, cN = rows.Cx.shape[0], rows.CN.shape[0]
+    n, m = rows.Cx.shape[1], rows.Cu.shape[1]
+    f0 = _factor(system, W, rows, jnp.zeros((c,), rows.Cx.dtype),
+                 jnp.zeros((cN,), rows.Cx.dtype), dt, N)
+    k, x0 = N // 2, jnp.zeros((n,), rows.Cx.dtype)
+
+    def stage(ax, au):
+        x, u = _lq(f0, x0, jnp.zeros((N, n), ax.dtype).at[k].set(ax),
+                   jnp.zeros((N, m), ax.dtype).at[k].set(au), jnp.zeros((n,), ax.dtype))
+        return -(ax @ x[k] + au @ u[k])
+
+    def final(aN):
+        x, _ = _lq(f0, x0, jnp.zeros((N, n), aN.dtype), jnp.zeros((N, m), aN.dtype), aN)
+        return -aN @ x[-1]
+
+    return jax.vmap(stage)(rows.Cx, rows.Cu), jax.vmap(final)(rows.CN)
 
 
-def _factor(system: LinearSystem, W: Weights, rows: _Rows, rho, dt, N: int) -> _Factor:
+def _factor(system: LinearSystem, W: Weights, rows: _Rows, rho, rhoN, dt, N: int) -> _Factor:
     """Riccati pass of the w-step: reverse ``lax.scan`` over N steps, time-invariant data."""
     A, B, D = system
     Ad, Bd = zoh(A, B, dt)
-    Qx = dt * D.T @ W.Q @ D + rho * rows.Cx.T @ rows.Cx
-    Ru = dt * W.P + rho * rows.Cu.T @ rows.Cu
-    Nxu = rho * rows.Cx.T @ rows.Cu
-    PN = D.T @ W.S @ D + rho * rows.CN.T @ rows.CN
+    Qx = dt * D.T @ W.Q @ D + rows.Cx.T @ (rho[:, None] * rows.Cx)
+    Ru = dt * W.P + rows.Cu.T @ (rho[:, None] * rows.Cu)
+    Nxu = rows.Cx.T @ (rho[:, None] * rows.Cu)
+    PN = D.T @ W.S @ D + rows.CN.T @ (rhoN[:, None] * rows.CN)
 
     def step(Pk1, _):
         BP = Bd.T @ Pk1
@@ -286,20 +317,20 @@ class _Iterate(NamedTuple):
     dual: Array
 
 
-def _admm_step(f, rows, rho, alpha, ref, warm):
+def _admm_step(f, rows, rho, rhoN, alpha, ref, warm):
     """One OSQP iteration: the w-step (an LQ solve on the shared factor), then z and y."""
     qx_ref, qN_ref, x0, tgtN = ref
-    v, vN = warm.z - warm.y / rho, warm.zN - warm.yN / rho
-    qx = qx_ref - rho * v @ rows.Cx
-    qu = -rho * v @ rows.Cu
-    qN = qN_ref - rho * rows.CN.T @ (vN + tgtN)
+    v, vN = warm.z - warm.y / rho, warm.zN - warm.yN / rhoN
+    qx = qx_ref - (rho * v) @ rows.Cx
+    qu = -(rho * v) @ rows.Cu
+    qN = qN_ref - rows.CN.T @ (rhoN * (vN + tgtN))
     x, u = _lq(f, x0, qx, qu, qN)
     zt = x[:-1] @ rows.Cx.T + u @ rows.Cu.T
     ztN = rows.CN @ x[-1] - tgtN
     zr, zrN = alpha * zt + (1 - alpha) * warm.z, alpha * ztN + (1 - alpha) * warm.zN
     z = jnp.clip(zr + warm.y / rho, rows.lo, rows.hi)
-    zN = jnp.clip(zrN + warm.yN / rho, rows.loN, rows.hiN)
-    new = WarmStart(z, warm.y + rho * (zr - z), zN, warm.yN + rho * (zrN - zN))
+    zN = jnp.clip(zrN + warm.yN / rhoN, rows.loN, rows.hiN)
+    new = WarmStart(z, warm.y + rho * (zr - z), zN, warm.yN + rhoN * (zrN - zN))
     return new, x, u, zt, ztN
 
 
@@ -318,7 +349,7 @@ def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
     NON_FINITE. The dual residual is the reduced gradient of the Lagrangian in u (one reverse
     scan of the costate, three columns: cost, multipliers, multiplier step).
     """
-    prim = jnp.maximum(_inf(zt - new.z), _inf(ztN - new.zN))
+    prim = jnp.maximum(_inf(zt - new.z), _inf((ztN - new.zN) * rows.relN))  # bound-relative
     e = r - x @ D.T
     dy, dyN = new.y - old.y, new.yN - old.yN
     a = jnp.stack([-dt * e[:-1] @ (D.T @ W.Q).T, new.y @ rows.Cx, dy @ rows.Cx], axis=-1)
@@ -344,14 +375,14 @@ def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
     return prim, dual, status.astype(jnp.int32)
 
 
-def _path_solve(f, rows, W, D, dt, rho, s: Settings, r, x0, tgtN, warm: WarmStart):
+def _path_solve(f, rows, W, D, dt, rho, rhoN, s: Settings, r, x0, tgtN, warm: WarmStart):
     """ADMM for one reference ``r (N+1, p)``; returns ``(_Iterate, violation)``."""
     ref = (-dt * r[:-1] @ (D.T @ W.Q).T, -D.T @ W.S @ r[-1], x0, tgtN)
 
     def outer(c: _Iterate) -> _Iterate:
         w = lax.fori_loop(0, s.check_every - 1,
-                          lambda _, w: _admm_step(f, rows, rho, s.alpha, ref, w)[0], c.warm)
-        new, x, u, zt, ztN = _admm_step(f, rows, rho, s.alpha, ref, w)
+                          lambda _, w: _admm_step(f, rows, rho, rhoN, s.alpha, ref, w)[0], c.warm)
+        new, x, u, zt, ztN = _admm_step(f, rows, rho, rhoN, s.alpha, ref, w)
         prim, dual, st = _check(f, rows, W, D, dt, rho, s, r, w, new, x, u, zt, ztN)
         it = c.it + s.check_every
         st = jnp.where((st < 0) & (it >= s.max_iter), MAX_ITER, st).astype(jnp.int32)
@@ -374,7 +405,7 @@ def _path_solve(f, rows, W, D, dt, rho, s: Settings, r, x0, tgtN, warm: WarmStar
     ztN = rows.CN @ out.x[-1] - tgtN
     viol = jnp.maximum(
         _inf(jnp.maximum(jnp.maximum(rows.lo - zt, zt - rows.hi), 0.0)),
-        _inf(jnp.maximum(jnp.maximum(rows.loN - ztN, ztN - rows.hiN), 0.0)))
+        _inf(jnp.maximum(jnp.maximum(rows.loN - ztN, ztN - rows.hiN), 0.0) * rows.relN))
     return out, viol
 
 
@@ -396,17 +427,26 @@ def _cold(rows: _Rows, B: int, N: int, dtype) -> WarmStart:
 
 
 def _one_dt(system, W, rows, dt, settings, r, x0, tgtN, warm):
-    rho = settings.rho * default_rho_scale(system, W, rows, dt)
-    f = _factor(system, W, rows, rho, dt, r.shape[0] - 1)
-    return _path_solve(f, rows, W, system.D, dt, rho, settings, r, x0, tgtN, warm)
+    rho, rhoN = _rhos(system, W, rows, dt, settings, r.shape[0] - 1)
+    f = _factor(system, W, rows, rho, rhoN, dt, r.shape[0] - 1)
+    return _path_solve(f, rows, W, system.D, dt, rho, rhoN, settings, r, x0, tgtN, warm)
+
+
+def _rhos(system, W, rows, dt, settings, N):
+    """Per-row ADMM steps ``(c,)``, ``(c_N,)`` from :func:`row_curvatures`."""
+    kc, kN = row_curvatures(system, W, rows, dt, N)
+    tiny = jnp.finfo(kc.dtype).tiny
+    rhoN = settings.rho / jnp.maximum(kN, tiny)
+    return settings.rho / jnp.maximum(kc, tiny), rhoN * jnp.where(rows.termN > 0,
+                                                                  settings.rho_terminal, 1.0)
 
 
 @jax.jit(static_argnames=("settings",))
 def _core(system, W, rows, dt, r, x0, tgtN, warm, settings):
-    rho = settings.rho * default_rho_scale(system, W, rows, dt)
-    f = _factor(system, W, rows, rho, dt, r.shape[1] - 1)  # shared by the batch
-    run = lambda r, x0, t, w: _path_solve(f, rows, W, system.D, dt, rho, settings,  # noqa: E731
-                                          r, x0, t, w)
+    rho, rhoN = _rhos(system, W, rows, dt, settings, r.shape[1] - 1)
+    f = _factor(system, W, rows, rho, rhoN, dt, r.shape[1] - 1)  # shared by the batch
+    run = lambda r, x0, t, w: _path_solve(f, rows, W, system.D, dt, rho, rhoN,  # noqa: E731
+                                          settings, r, x0, t, w)
     return jax.vmap(run)(r, x0, tgtN, warm)
 
 
