@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: demo test reproduce bench clean fuzz
+.PHONY: demo test reproduce bench clean fuzz test-limits bench-limits
 
 # (re)build the environment whenever pyproject.toml changes
 $(VENV)/.installed: pyproject.toml
@@ -36,3 +36,12 @@ fuzz: $(VENV)/.installed
 	mkdir -p results
 	LQTJAX_FUZZ=long LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_REPORT=results/fuzz_report.json \
 		$(PY) -m pytest -q -s -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary"
+
+# the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32)
+test-limits: $(VENV)/.installed
+	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/test_constrained.py
+
+# hard v/a/j limits beside Ruckig and TOPP-RA (installs the bench-limits extra)
+bench-limits: $(VENV)/.installed
+	$(PY) -m pip install -q -e ".[bench-limits]"
+	$(PY) experiments/limits_vs_peers.py --out results

@@ -11,6 +11,7 @@ from lqtjax import (
     _xla_flags,  # noqa: F401  (first: sets XLA_FLAGS before jax's backend starts)
     are,
     baselines,
+    constrained,
     laws,
     metrics,
     plotting,
@@ -19,6 +20,7 @@ from lqtjax import (
 )
 from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
+from lqtjax.constrained import ConstrainedSolution, Limits, solve_constrained, time_scale
 from lqtjax.discretize import zoh
 from lqtjax.riccati import RiccatiSolution
 from lqtjax.solve import Solution, check, feedforward, solve, status_messages
@@ -43,6 +45,8 @@ def __getattr__(name):
 __all__ = [
     "BlendInfeasibleError",
     "BlendTrajectory",
+    "ConstrainedSolution",
+    "Limits",
     "LinearSystem",
     "RiccatiSolution",
     "Solution",
@@ -50,6 +54,7 @@ __all__ = [
     "are",
     "baselines",
     "check",
+    "constrained",
     "feedforward",
     "laws",
     "metrics",
@@ -61,10 +66,12 @@ __all__ = [
     "references",
     "rest_state",
     "solve",
+    "solve_constrained",
     "solve_continuous_are",
     "solve_discrete_are",
     "status_messages",
     "systems",
+    "time_scale",
     "tuning",
     "zoh",
 ]

@@ -653,7 +653,8 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     The reference keeps its samples and its period becomes ``s dt`` (the path stretched in time
     by ``s``; resample the result at ``dt`` if needed). A timing is feasible when the
     constrained solve with the terminal rows of :func:`arrival` (at the last sample and at rest
-    within ``tol`` at ``t_N``) converges with every bound held (``feasible``) and, if
+    within ``tol`` at ``t_N``) finds an iterate that holds every bound to
+    ``FEASIBLE_VIOLATION`` (converged, or stopped at ``max_iter``: ``status`` tells) and, if
     ``max_deviation`` is given, the time-aligned tracking error ``max_k |y_k - r_k|`` is at most
     ``max_deviation``. ``s`` is found per path by bisection on ``log s`` in ``[1, s_max]``
     (``steps`` halvings, warm-started from the last feasible solve), so it is within a factor
@@ -678,7 +679,13 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
                                jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
                                settings, steps)
     sol = _solution(out, viol, pr.system.D, pr.batch, s)
-    return sol._replace(feasible=sol.feasible & _deviation_ok(sol.y, reference, md))
+    ok = _found(sol.status, sol.violation) & _deviation_ok(sol.y, pr.r.reshape(sol.y.shape), md)
+    return sol._replace(feasible=ok)
+
+
+def _found(status, viol):
+    """A feasible iterate was found: within the bounds, converged or stopped at max_iter."""
+    return ((status == SOLVED) | (status == MAX_ITER)) & (viol <= FEASIBLE_VIOLATION)
 
 
 def _deviation_ok(y, r, md):
@@ -690,7 +697,7 @@ def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps):
     def one(r, x0, tgt, w0):
         def solve_at(sc, w):
             out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w)
-            ok = (out.status == SOLVED) & (viol <= FEASIBLE_VIOLATION)
+            ok = _found(out.status, viol)
             return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md)
 
         _, _, ok1 = solve_at(jnp.ones_like(dt), w0)

@@ -13,7 +13,7 @@ import lqtjax as lqt
 from lqtjax import constrained as C
 from lqtjax.systems import LinearSystem
 
-TIGHT = C.Settings(eps_abs=1e-10, eps_rel=1e-10, max_iter=20000)
+TIGHT = C.Settings(rho=1.0, eps_abs=1e-10, eps_rel=1e-10, max_iter=20000)
 # the longer cases (each compiles its own shapes, ~10-30 s on 2 busy cores): opt in with
 # LQTJAX_CONSTRAINED=full (make test-limits)
 full = pytest.mark.skipif(os.environ.get("LQTJAX_CONSTRAINED") != "full",
@@ -216,7 +216,7 @@ def test_gradients_of_unrolled_solve_match_finite_differences():
         return jnp.sum(sol.u**2) + jnp.sum(sol.x[:, 0] * ref[:, 0])
 
     theta = jnp.array([np.log(100.0), 1.0])
-    unrolled = TIGHT._replace(unrolled=True, max_iter=500)
+    unrolled = TIGHT._replace(unrolled=True, max_iter=150)  # converges in ~50
     g = jax.grad(loss)(theta, unrolled)
     h = 1e-5
     fd = [(loss(theta.at[i].add(h), TIGHT) - loss(theta.at[i].add(-h), TIGHT)) / (2 * h)
