@@ -226,8 +226,9 @@ def figure(path, all_curves, wps, cases):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(2, 3, figsize=(15, 8))
-    for row, (case, curves) in enumerate(all_curves.items()):
+    fig, ax = plt.subplots(2, 3, figsize=(15, 8), squeeze=False)
+    for case, curves in all_curves.items():
+        row = list(CASES).index(case)
         wp, lim = wps[case], cases[case]
         for name, (t, y, v, j) in curves.items():
             if row == 0:
@@ -278,12 +279,12 @@ def main(argv=None):
     for case in args.cases.split(","):
         results[case], curves[case], first[case] = run_case(case, CASES[case], args)
         print(table({case: results[case]}), flush=True)
+        with AtomicFiles(args.out) as files:  # after each case: a long run keeps what it has
+            files.stage("limits_vs_peers.json").write_text(json.dumps(
+                dict(results=results, cases=CASES, args=vars(args), versions=versions(),
+                     settings=SETTINGS._asdict()), indent=2, default=float))
+            figure(files.stage("limits_vs_peers.png"), curves, first, CASES)
     print(table(results))
-    with AtomicFiles(args.out) as files:
-        files.stage("limits_vs_peers.json").write_text(json.dumps(
-            dict(results=results, cases=CASES, args=vars(args), versions=versions(),
-                 settings=SETTINGS._asdict()), indent=2, default=float))
-        figure(files.stage("limits_vs_peers.png"), curves, first, CASES)
     return results
 
 
