@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: demo test reproduce bench clean fuzz fuzz-parallel
+.PHONY: demo test reproduce bench clean fuzz fuzz-parallel test-limits bench-limits
 
 # (re)build the environment whenever pyproject.toml changes
 $(VENV)/.installed: pyproject.toml .ci/constraints.txt
@@ -47,3 +47,12 @@ fuzz-parallel: $(VENV)/.installed
 		$(PY) -m pytest -q -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary" \
 		> results/fuzz/log.txt 2>&1 || true
 	$(PY) tests/fuzz_merge.py results/fuzz_report.json results/fuzz/shard-*.json
+
+# the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32)
+test-limits: $(VENV)/.installed
+	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/test_constrained.py
+
+# hard v/a/j limits beside Ruckig and TOPP-RA (installs the bench-limits extra)
+bench-limits: $(VENV)/.installed
+	$(PY) -m pip install -q -e ".[bench-limits]"
+	$(PY) experiments/limits_vs_peers.py --out results

@@ -12,6 +12,7 @@ from lqtjax import (
     are,
     baselines,
     batch,
+    constrained,
     formats,
     interpolate,
     laws,
@@ -23,6 +24,7 @@ from lqtjax import (
 )
 from lqtjax.are import solve_continuous_are, solve_discrete_are
 from lqtjax.baselines import BlendInfeasibleError, BlendTrajectory, parabolic_blend
+from lqtjax.constrained import ConstrainedSolution, Limits, solve_constrained, time_scale
 from lqtjax.discretize import zoh
 from lqtjax.interpolate import Trajectory
 from lqtjax.riccati import RiccatiSolution
@@ -48,6 +50,8 @@ def __getattr__(name):
 __all__ = [
     "BlendInfeasibleError",
     "BlendTrajectory",
+    "ConstrainedSolution",
+    "Limits",
     "LinearSystem",
     "RiccatiSolution",
     "Solution",
@@ -57,6 +61,7 @@ __all__ = [
     "baselines",
     "batch",
     "check",
+    "constrained",
     "feedforward",
     "formats",
     "interpolate",
@@ -70,10 +75,12 @@ __all__ = [
     "references",
     "rest_state",
     "solve",
+    "solve_constrained",
     "solve_continuous_are",
     "solve_discrete_are",
     "status_messages",
     "systems",
+    "time_scale",
     "tuning",
     "waypoints",
     "zoh",
