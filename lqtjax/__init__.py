@@ -32,7 +32,7 @@ from lqtjax.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.systems import LinearSystem, rest_state
 from lqtjax.weights import Weights
 
-__version__ = "0.2.0"
+__version__ = "0.3.0.dev0"
 
 # Submodules that need MuJoCo MJX are imported on first use, so that ``import lqtjax`` (the core)
 # works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_control``, ``lqt.mjx_models``,
