@@ -399,6 +399,29 @@ def _weights(args, p: int, m: int) -> dict:
             "s": per_axis(args.s, p, "--s")}
 
 
+LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
+
+
+def _limits(args, plant, p: int, m: int, dtype):
+    """``--vmax/--amax/--jmax`` (per output axis) and ``--umax`` (per input) as hard limits."""
+    given = {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
+    if not given:
+        return None
+    import jax.numpy as jnp
+
+    import lqtjax as lqt
+    from lqtjax.pipeline import per_axis
+
+    if args.method != "discrete" or args.horizon != "finite":
+        raise ValueError(f"--{next(iter(given))}: hard limits are solved for --method discrete "
+                         f"and --horizon finite, got --method {args.method} --horizon "
+                         f"{args.horizon}")
+    bounds = {k: per_axis(v, m if k == "umax" else p, f"--{k}", positive=True)
+              for k, v in given.items()}
+    system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
+    return lqt.constrained.derivative_limits(system, **bounds)
+
+
 def _safe_names(ids: list[str]) -> list[str]:
     safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in i).strip(".") or "path"
             for i in ids]
@@ -480,7 +503,7 @@ def _generate(args) -> int:
     dtype = np.float64 if args.x64 else np.float32
     W = lqt.Weights(Q=weights["q"], P=weights["p"], S=weights["s"])
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
-                                  dtype=dtype)
+                                  dtype=dtype, limits=_limits(args, plant, p, m, dtype))
     flat = reference.reshape(-1, samples, p)
     if chunked:
         meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method,
@@ -534,6 +557,9 @@ def _generate(args) -> int:
         "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
         "peak_control": float(np.abs(res["u"]).max()),
+        **({"limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
+            "infeasible_paths": [inputs.path_ids[i] for i in np.flatnonzero(~res["feasible"])],
+            "max_violation": float(res["violation"].max())} if "feasible" in res else {}),
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
         "preview_shows": preview, "exports": exports,
     }
@@ -675,6 +701,12 @@ def build_parser() -> argparse.ArgumentParser:
                      help="memory budget of one solve, e.g. 8G or 'none'; a larger batch is "
                           "solved in chunks that fit (default: a quarter of physical memory, "
                           f"{_size(budget)})")
+    for name, what in (("vmax", "velocity"), ("amax", "acceleration"), ("jmax", "jerk")):
+        gen.add_argument(f"--{name}", default=None, metavar="LIMIT",
+                         help=f"hard {what} limit, one or one per axis, e.g. 1,1,0.5 (needs "
+                              "--method discrete; jerk needs --plant triple)")
+    gen.add_argument("--umax", default=None, metavar="LIMIT",
+                     help="hard limit on the input, one or one per input (--method discrete)")
     gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
                      help="solve in chunks of B references under OUT/chunks with a manifest, "
                           "resumable (default: chunks only when the batch exceeds --max-memory)")

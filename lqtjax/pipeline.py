@@ -125,7 +125,7 @@ class Solver(NamedTuple):
 
 
 def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
-                horizon: str = "finite", dtype=np.float32) -> Solver:
+                horizon: str = "finite", dtype=np.float32, limits=None) -> Solver:
     """A pure chunk solver for ``plant`` under ``weights``.
 
     ``solve_chunk(refs, x0=None)``: ``refs (b, N+1, p)``, ``x0 (b, n)`` or None (at rest on
@@ -135,6 +135,13 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
     samples (:func:`lqtjax.interpolate.from_solution`: with ``x`` and ``u`` it gives position,
     velocity and acceleration at any time). ``shared()``: ``{"G": (N+1, m, n),
     "t": (N+1,)}`` for the grid of the last chunk solved.
+
+    With ``limits`` (:class:`lqtjax.constrained.Limits`; ``method="discrete"``, finite horizon)
+    the chunk is solved under those hard limits by :func:`lqtjax.solve_constrained`: ``x, u, y``
+    are the constrained solution, ``f = u - G x`` with the unconstrained gain ``G`` (the law
+    ``u_k = G_k x_k + f_k`` reproduces the constrained trajectory), ``h`` and ``du`` are zeros,
+    ``cost`` is ``J_d`` of the constrained solution, and ``feasible (b,)``, ``violation (b,)``,
+    ``iterations (b,)`` come with it (``status`` is the constrained solver's).
     """
     import jax.numpy as jnp
 
@@ -144,9 +151,37 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
     system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
     memo = {}
 
+    if limits is not None and (method != "discrete" or horizon != "finite"):
+        raise ValueError(f"hard limits need method='discrete' and horizon='finite', got "
+                         f"method={method!r}, horizon={horizon!r}")
+
+    def solve_limited(refs, x0) -> dict:
+        sol = lqt.solve(system, weights, refs, dt, x0, method=method, horizon=horizon,
+                        outputs=("G",))
+        con = lqt.solve_constrained(system, weights, refs, dt, limits, x0)
+        G = np.asarray(sol.G)
+        memo.update(t=np.asarray(sol.t), G=G)
+        x, u, y = (np.asarray(a) for a in (con.x, con.u, con.y))
+        e = np.asarray(refs) - y
+        def full(a, k):  # a weight given as a scalar, a diagonal or a matrix
+            a = np.asarray(a, np.float64)
+            return a * np.eye(k) if a.ndim == 0 else np.diag(a) if a.ndim == 1 else a
+
+        p_, m_ = e.shape[-1], u.shape[-1]
+        Q, P, S = full(weights.Q, p_), full(weights.P, m_), full(weights.S, p_)
+        cost = 0.5 * np.einsum("bi,ij,bj->b", e[:, -1], S, e[:, -1]) + 0.5 * dt * (
+            np.einsum("bki,ij,bkj->b", e[:, :-1], Q, e[:, :-1])
+            + np.einsum("bki,ij,bkj->b", u[:, :-1], P, u[:, :-1]))
+        return {"x": x, "u": u, "y": y, "h": np.zeros_like(x), "cost": cost,
+                "status": np.asarray(con.status), "f": u - np.einsum("kmn,bkn->bkm", G, x),
+                "du": np.zeros_like(u), "feasible": np.asarray(con.feasible),
+                "violation": np.asarray(con.violation), "iterations": np.asarray(con.iterations)}
+
     def solve_chunk(refs, x0=None) -> dict:
         refs = jnp.asarray(refs, dtype)
         x0 = lqt.rest_state(system, refs[:, 0]) if x0 is None else jnp.asarray(x0, dtype)
+        if limits is not None:
+            return solve_limited(refs, x0)
         sol = lqt.solve(system, weights, refs, dt, x0, method=method, horizon=horizon,
                         outputs=("x", "u", "y", "h", "G", "R", "cost"))
         memo.update(t=np.asarray(sol.t), G=np.asarray(sol.G), R=np.asarray(sol.R))

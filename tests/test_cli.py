@@ -465,3 +465,30 @@ def test_chunked_equals_whole_and_resumes(tmp_path, example_run, capsys):
     capsys.readouterr()
     assert {p.name: p.stat().st_mtime_ns for p in (out / "chunks").iterdir()} == stamps
     assert json.loads((out / "metadata.json").read_text())["dt"] == float(EXAMPLE_DT)
+
+
+def test_hard_limits_from_the_command_line(tmp_path, capsys):
+    """--vmax/--amax: the written trajectories hold the limits (checked on x and u, as a user
+    reads them); the unlimited run of the same input exceeds them."""
+    from lqtjax import formats
+
+    out = tmp_path / "lim"
+    common = ["generate", "--input", str(formats.example_waypoints()), "--dt", "2e-2",
+              "--method", "discrete", "--q", "1e4", "--no-progress"]
+    assert cli.main([*common, "--out", str(tmp_path / "free")]) == 0
+    free = np.load(tmp_path / "free" / "trajectories.npz")
+    vmax, amax = 0.6, 2.0
+    assert np.abs(free["x"][..., 2:]).max() > 1.2 * vmax or np.abs(free["u"]).max() > 1.2 * amax
+    capsys.readouterr()
+    assert cli.main([*common, "--out", str(out), "--vmax", str(vmax), "--amax", str(amax)]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["infeasible_paths"] == [] and summary["max_violation"] <= 1e-3
+    got = np.load(out / "trajectories.npz")
+    assert got["feasible"].all()
+    tol = 1e-3
+    assert np.abs(got["x"][..., 2:]).max() <= vmax * (1 + tol)  # states (q, q'): q' per axis
+    assert np.abs(got["u"]).max() <= amax * (1 + tol)
+    # the feedforward reproduces the constrained control through the unconstrained gain
+    G = got["G"]
+    np.testing.assert_allclose(got["f"] + np.einsum("kmn,bkn->bkm", G, got["x"]), got["u"],
+                               atol=1e-5)
