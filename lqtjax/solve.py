@@ -137,7 +137,10 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     if horizon == "finite":
         maps = step_maps(model.element, ric.R[1:])
     else:
-        maps = broadcast_maps(step_maps(model.element, ric.R[:1]), n_steps)
+        constant = step_maps(model.element, ric.R[:1])
+        maps = broadcast_maps(constant, n_steps)
+        if getattr(strat, "constant_phi", False):  # a (1, n, n) Phi: read once, not N times
+            maps = maps._replace(Phi=constant.Phi)
     h = adjoint_pass(strat, maps, r, terminal_adjoint(scheme, model, ric.R[0], r[-1], horizon))
     x = forward_pass(strat, maps, h, r, x0)
     gains = scheme.gains(model, ric.R)
@@ -215,8 +218,11 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             releases the reference near the end. S does not enter an infinite-horizon design but
             still enters ``cost``.
         strategy: ``"sequential"`` (``lax.scan``), ``"parallel"`` (``lax.associative_scan``,
-            O(log N) depth) or ``"auto"`` (parallel on GPU/TPU, sequential on CPU). Both give
-            the same solution to rounding.
+            O(log N) depth), ``"blocked"`` (two-level scans), ``"fused"`` (the adjoint and
+            forward passes as Pallas kernels, one per pass, for large batches on a GPU;
+            interpreted, slowly, on other backends; reverse-mode derivatives only) or
+            ``"auto"`` (parallel on GPU/TPU, sequential on CPU). All give the same solution to
+            rounding.
         outputs: the fields to compute, from ``("x", "u", "y", "h", "G", "R", "cost")``;
             the others are ``None`` (the cost and u cost extra work; ask only for what you use).
 

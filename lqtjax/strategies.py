@@ -18,7 +18,13 @@ dynamic programming and linear quadratic control", IEEE TAC 2023), the affine re
 composing affine maps, whose matrix products are shared by the batch. Both return the same
 arrays (tested against each other). Per-reference arrays are batch-last, ``(N+1, n, B)``.
 
-Adding a strategy means adding one class here with the three methods.
+:class:`lqtjax.pallas_scan.Fused` (``"fused"``) runs the two per-reference passes as Pallas
+kernels (one kernel per pass on a GPU; interpreted, slowly, elsewhere) and the Riccati pass as
+:class:`Sequential`; it is imported on first use.
+
+Adding a strategy means adding one class here with the three methods. A strategy whose
+``backward``/``forward`` accept a ``Phi`` of shape ``(1, n, n)`` (constant in time) says so with
+``constant_phi = True``; the others get it broadcast to ``(N, n, n)``.
 """
 
 from __future__ import annotations
@@ -31,7 +37,7 @@ from jax import Array
 
 from lqtjax._affine import mm, spd_solve
 
-STRATEGIES = ("sequential", "parallel", "blocked", "auto")
+STRATEGIES = ("sequential", "parallel", "blocked", "fused", "auto")
 
 
 def _sym(X):
@@ -279,8 +285,14 @@ class Blocked:
 def choose(strategy: str):
     """The strategy object for ``strategy`` (``"auto"``: parallel on GPU/TPU, else sequential).
 
+    ``"fused"`` runs its Pallas kernels compiled on a GPU and in interpret mode (exact, slow: for
+    tests) on any other backend.
+
     The crossover was measured with ``experiments/bench_solve.py`` (README, "Strategies").
     """
     if strategy == "auto":
         strategy = "sequential" if jax.default_backend() == "cpu" else "parallel"
+    if strategy == "fused":  # Pallas: imported only when asked for
+        from lqtjax.pallas_scan import Fused
+        return Fused()
     return {"sequential": Sequential(), "parallel": Parallel(), "blocked": Blocked()}[strategy]
