@@ -1,8 +1,9 @@
 """GPU benchmark of ``lqt.solve``: every GPU case in one run, with the memory floor of each.
 
 Cases (float32, dt = 1e-3, q = 1e4, p = 1, double integrator per axis, random waypoint
-references, x0 at rest on r_0; each for ``strategy`` sequential and parallel, ``method``
-continuous unless ``--methods`` says otherwise):
+references, x0 at rest on r_0; each for every strategy of ``bench_solve.STRATEGIES``
+(sequential, blocked, parallel, and fused on a GPU), ``method`` continuous unless ``--methods``
+says otherwise):
 
 - B = 1, N = 4000, 2 DOF;  B = 1, N = 100000, 2 DOF;
 - B = 16384, N = 4000, 6 DOF, direct and inside the caller's ``jax.jit``;

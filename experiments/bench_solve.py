@@ -58,6 +58,8 @@ WATCHDOG_S = 900.0
 ALL_OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
 METHODS = ("continuous", "discrete")
 STRATEGIES = ("sequential", "blocked", "parallel")
+if jax.default_backend() != "cpu":  # Pallas kernels: compiled on a GPU, interpreted (slow) on CPU
+    STRATEGIES += ("fused",)
 
 
 # ----------------------------------------------------------------------------- helpers
