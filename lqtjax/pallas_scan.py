@@ -53,8 +53,9 @@ def _interpret() -> bool:
 
 
 def _block_size(batch: int, block: int) -> int:
-    """A power of 2, at most ``block``, no larger than ``batch`` needs."""
-    size = 1
+    """A power of 2, at most ``block``, no larger than ``batch`` needs (but at least 16 or
+    ``block``: a GPU warp is 32 threads, and a 1-wide Triton tensor buys nothing)."""
+    size = min(16, block)
     while size < min(batch, block):
         size *= 2
     return size

@@ -8,6 +8,8 @@ steps, B = 5 references with blocks of 4 (two programs, the second padded), n = 
   broadcast product), time-varying and constant ``Phi``: 1e-12 in float64, 1e-6 in float32;
 - their gradients (the ``custom_vjp``, whose backward runs the transposed recursion with the
   same kernels) against ``Sequential``'s autodiff;
+- the GPU path lowers to one Triton kernel for a CUDA target (cross-platform lowering, no GPU
+  needed; compiling the Triton IR to PTX needs a GPU: ``experiments/check_pallas_gpu.py``);
 - ``lqt.solve(..., strategy="fused")`` against sequential: continuous finite and discrete infinite
   horizon (constant ``Phi``), with S and x0, in float64 (float32 is covered by the passes: the
   rest of the solve is the same code for every strategy).
@@ -125,3 +127,23 @@ def test_solve_fused_equals_sequential():
             a, b = getattr(fus, field), getattr(seq, field)
             assert a.shape == b.shape == (3, N + 1, a.shape[-1]) and rel(a, b) <= 1e-12, (
                 m, h, field, rel(a, b))
+
+
+@pytest.mark.parametrize("reverse", [True, False])
+def test_kernels_lower_to_triton_without_a_gpu(reverse):
+    """The GPU path (interpret off) lowers through Pallas' Triton rules (power-of-2 blocks,
+    scalar loads of Phi, the time loop) for a CUDA target: checked here without a GPU."""
+    def f(P, c, s):
+        return affine_scan(P, c, s, reverse=reverse, block=4, interpret=False)
+
+    for K in (N, 1):
+        args = (jax.ShapeDtypeStruct((K, n, n), jnp.float32),
+                jax.ShapeDtypeStruct((N, n, B), jnp.float32),
+                jax.ShapeDtypeStruct((n, B), jnp.float32))
+        try:
+            text = jax.jit(f).trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+        except (ImportError, NotImplementedError) as err:  # a jaxlib without the Triton dialect
+            pytest.skip(f"no Triton lowering in this jaxlib: {err}")
+        # one Triton kernel over two programs (B = 5 references in blocks of 4)
+        assert text.count("custom_call @__gpu$xla.gpu.triton") == 1, text[:2000]
+        assert "grid_x = 2 : i32" in text
