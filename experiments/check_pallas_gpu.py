@@ -8,7 +8,8 @@ One run validates and measures the kernels on the GPU (jax, numpy and this check
    ``max |a - b| / max |b|`` of float32 fused against float64 sequential (goal 1e-5) and of
    float64 fused against float64 sequential; times (median of repeats, jitted) of fused and
    sequential float32 backward, and the floor: a jitted elementwise kernel that reads ``c`` and
-   writes an array the size of ``h``. At the largest B, a sweep of ``block`` x ``num_warps``.
+   writes an array the size of ``h``. At the largest B, a sweep of ``block`` x ``num_warps`` x
+   ``chunk`` (time steps per loop iteration).
 2. **Solve.** ``lqt.solve`` inside the caller's ``jax.jit`` (``bench_solve.bench_case``, all
    outputs, continuous, finite horizon, the benchmark problem of ``bench_solve``), float32, for
    sequential, parallel and fused: time, floor and ratio; and the fused float32 error in u and x
@@ -24,6 +25,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import itertools
 import sys
 import time
 from pathlib import Path
@@ -43,8 +45,9 @@ from lqtjax.pallas_scan import DEFAULT_BLOCK, Fused  # noqa: E402
 from lqtjax.strategies import Sequential  # noqa: E402
 
 FULL = dict(batches=(1, 1024, 16384), n_steps=4000, dof=6, repeats=5,
-            blocks=(64, 128, 256, 512), warps=(2, 4, 8))
-QUICK = dict(batches=(1, 9, 40), n_steps=200, dof=6, repeats=2, blocks=(8, 32), warps=(4,))
+            blocks=(64, 128, 256, 512), warps=(2, 4), chunks=(1, 8, 16))
+QUICK = dict(batches=(1, 9, 40), n_steps=200, dof=6, repeats=2, blocks=(8, 32), warps=(4,),
+             chunks=(1, 4))
 
 
 def rel(a, b) -> float:
@@ -96,24 +99,24 @@ def check_passes(batch, n_steps, n, repeats):
     return rows
 
 
-def sweep(batch, n_steps, n, blocks, warps, repeats):
-    """Backward time, constant Phi, float32, per (block, num_warps)."""
+def sweep(batch, n_steps, n, blocks, warps, chunks, repeats):
+    """Backward time, constant Phi, float32, per (block, num_warps, chunk)."""
     Phi, c, s = pass_data(n_steps, n, batch)
     args = [jnp.asarray(a, jnp.float32) for a in (Phi[:1], c, s)]
     rows = []
-    for block in blocks:
-        for nw in warps:
-            row = {"part": "sweep", "batch": batch, "N": n_steps, "n": n, "block": block,
-                   "num_warps": nw}
-            try:
-                fn = jax.jit(Fused(block=block, num_warps=nw).backward)
-                row["fused_bwd_s"] = timed(lambda f=fn: f(*args), repeats)[1]
-                msg = f"{1e3 * row['fused_bwd_s']:.3f} ms"
-            except Exception as err:  # a configuration Triton refuses: note it, go on
-                row["error"] = f"{type(err).__name__}: {err}"[:500]
-                msg = row["error"][:200]
-            rows.append(row)
-            print(f"sweep B={batch} block={block:4d} num_warps={nw}: {msg}", flush=True)
+    for block, nw, chunk in itertools.product(blocks, warps, chunks):
+        row = {"part": "sweep", "batch": batch, "N": n_steps, "n": n, "block": block,
+               "num_warps": nw, "chunk": chunk}
+        try:
+            fn = jax.jit(Fused(block=block, num_warps=nw, chunk=chunk).backward)
+            row["fused_bwd_s"] = timed(lambda f=fn: f(*args), repeats)[1]
+            msg = f"{1e3 * row['fused_bwd_s']:.3f} ms"
+        except Exception as err:  # a configuration Triton refuses: note it, go on
+            row["error"] = f"{type(err).__name__}: {err}"[:500]
+            msg = row["error"][:200]
+        rows.append(row)
+        print(f"sweep B={batch} block={block:4d} num_warps={nw} chunk={chunk:2d}: {msg}",
+              flush=True)
     return rows
 
 
@@ -165,7 +168,7 @@ def main(argv=None):
         if "passes" not in skip:
             rows += check_passes(batch, N, n, reps)
     if "sweep" not in skip:
-        rows += sweep(cfg["batches"][-1], N, n, cfg["blocks"], cfg["warps"], reps)
+        rows += sweep(cfg["batches"][-1], N, n, cfg["blocks"], cfg["warps"], cfg["chunks"], reps)
     for batch in cfg["batches"]:
         if "solve" not in skip:
             rows += check_solve(batch, N, cfg["dof"], reps, floors)

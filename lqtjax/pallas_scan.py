@@ -10,7 +10,8 @@ here one kernel runs the whole recursion:
 - each program loops over time (``lax.fori_loop``) with its state as ``n`` row vectors of
   ``(block,)`` in registers; each step reads the shared ``Phi_k`` as ``n^2`` scalars (once,
   before the loop, when ``Phi`` is constant in time: ``(1, n, n)``), its block of ``c_k`` /
-  ``d_k``, and writes ``h_k`` / ``x_k``;
+  ``d_k``, and writes ``h_k`` / ``x_k``; ``chunk`` steps per iteration, their offsets loaded
+  first, so that ``chunk x n`` loads are in flight (the loop is latency-bound otherwise);
 - the product ``Phi_k v`` is written as scalar-times-row sums, not ``pl.dot``: there is no matrix
   product, so no TF32 (full float32 on the GPU, float64 where asked), and any ``n`` works (Triton
   needs power-of-2 tensors, ``pl.dot`` 16x16 tiles; only ``block`` must be a power of 2).
@@ -37,6 +38,7 @@ from jax.experimental import pallas as pl
 from lqtjax.strategies import Sequential
 
 DEFAULT_BLOCK = 256  # references per program (a power of 2); see experiments/check_pallas_gpu.py
+DEFAULT_CHUNK = 8  # time steps per loop iteration on a GPU (loaded together); 1 interpreted
 
 
 def _compiler_params(num_warps):
@@ -61,39 +63,52 @@ def _block_size(batch: int, block: int) -> int:
     return size
 
 
-def _affine_kernel(phi_ref, v_ref, s_ref, out_ref, *, n, n_steps, reverse):
+def _affine_kernel(phi_ref, v_ref, s_ref, out_ref, *, n, n_steps, reverse, chunk):
     """One block: ``out[k] = Phi[k] out[k+1] + v[k]`` (reverse) or ``out[k+1] = Phi[k] out[k] +
     v[k]`` (forward), from ``out[N] = s`` resp. ``out[0] = s``.
 
     Refs: ``phi (K, n, n)`` (K = 1: constant), ``v (N, n, Bb)``, ``s (n, Bb)``,
-    ``out (N+1, n, Bb)``.
+    ``out (N+1, n, Bb)``. The loop runs ``chunk`` steps per iteration, their ``v`` rows loaded
+    first (they do not depend on the state: ``chunk x n`` loads in flight instead of ``n``,
+    which hides the memory latency), then the remaining ``N mod chunk`` steps one at a time.
     """
     constant = phi_ref.shape[0] == 1
+    phi0 = [[phi_ref[0, i, j] for j in range(n)] for i in range(n)] if constant else None
 
     def load_phi(k):
-        return [[phi_ref[k, i, j] for j in range(n)] for i in range(n)]
+        return phi0 if constant else [[phi_ref[k, i, j] for j in range(n)] for i in range(n)]
 
     def write(k, rows):
         for i in range(n):
             out_ref[k, i, :] = rows[i]
 
-    start = tuple(s_ref[i, :] for i in range(n))
-    write(n_steps if reverse else 0, start)
-    phi0 = load_phi(0) if constant else None
-
-    def body(t, state):
-        k = n_steps - 1 - t if reverse else t
-        P = phi0 if constant else load_phi(k)
-        new = tuple(v_ref[k, i, :] + sum(P[i][j] * state[j] for j in range(n))
-                    for i in range(n))
+    def step(k, state, v_rows):  # (17) / (19): one step of the affine map
+        P = load_phi(k)
+        new = tuple(v_rows[i] + sum(P[i][j] * state[j] for j in range(n)) for i in range(n))
         write(k if reverse else k + 1, new)
         return new
 
-    jax.lax.fori_loop(0, n_steps, body, start)
+    def run(k0, state, length):  # steps k0 .. k0 + length - 1, in the recursion's order
+        rows = [[v_ref[k0 + l, i, :] for i in range(n)] for l in range(length)]
+        for l in (reversed(range(length)) if reverse else range(length)):
+            state = step(k0 + l, state, rows[l])
+        return state
+
+    n_chunks, rest = divmod(n_steps, chunk)
+    state = tuple(s_ref[i, :] for i in range(n))
+    write(n_steps if reverse else 0, state)
+    if reverse:  # chunks from the end down to ``rest``, then steps rest-1 .. 0
+        state = jax.lax.fori_loop(
+            0, n_chunks, lambda t, h: run(n_steps - (t + 1) * chunk, h, chunk), state)
+        jax.lax.fori_loop(0, rest, lambda t, h: run(rest - 1 - t, h, 1), state)
+    else:  # chunks from 0, then the last ``rest`` steps
+        state = jax.lax.fori_loop(0, n_chunks, lambda t, x: run(t * chunk, x, chunk), state)
+        jax.lax.fori_loop(0, rest, lambda t, x: run(n_chunks * chunk + t, x, 1), state)
 
 
 def affine_scan(Phi: Array, v: Array, s: Array, *, reverse: bool, block: int = DEFAULT_BLOCK,
-                num_warps: int | None = 4, interpret: bool | None = None) -> Array:
+                num_warps: int | None = 4, chunk: int | None = None,
+                interpret: bool | None = None) -> Array:
     """The affine recursion over time as one Pallas kernel, batch-last.
 
     Args:
@@ -104,6 +119,8 @@ def affine_scan(Phi: Array, v: Array, s: Array, *, reverse: bool, block: int = D
             ``False``: ``out_{k+1} = Phi_k out_k + v_k`` from ``out_0 = s``.
         block: references per program, a power of 2.
         num_warps: Triton warps per program (GPU only).
+        chunk: time steps per loop iteration (their offsets are loaded together); default
+            ``DEFAULT_CHUNK`` compiled, 1 interpreted (where it only lengthens the trace).
         interpret: run in Pallas' interpret mode; default: off the GPU.
 
     Returns:
@@ -122,7 +139,11 @@ def affine_scan(Phi: Array, v: Array, s: Array, *, reverse: bool, block: int = D
         v = jnp.pad(v, ((0, 0), (0, 0), (0, padded - batch)))
         s = jnp.pad(s, ((0, 0), (0, padded - batch)))
     K = Phi.shape[0]
-    kernel = functools.partial(_affine_kernel, n=n, n_steps=n_steps, reverse=reverse)
+    chunk = (1 if interpret else DEFAULT_CHUNK) if chunk is None else chunk
+    if chunk < 1:
+        raise ValueError(f"affine_scan: chunk must be a positive int, got {chunk}")
+    kernel = functools.partial(_affine_kernel, n=n, n_steps=n_steps, reverse=reverse,
+                               chunk=chunk)
     out = pl.pallas_call(
         kernel,
         out_shape=jax.ShapeDtypeStruct((n_steps + 1, n, padded), v.dtype),
@@ -144,23 +165,23 @@ def _sum_phi_grad(g: Array, states: Array, K: int) -> Array:
     return jnp.sum(gP, axis=0, keepdims=True) if K == 1 else gP
 
 
-@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6))
-def _scan(Phi, v, s, reverse, block, num_warps, interpret):
+@functools.partial(jax.custom_vjp, nondiff_argnums=(3, 4, 5, 6, 7))
+def _scan(Phi, v, s, reverse, block, num_warps, chunk, interpret):
     return affine_scan(Phi, v, s, reverse=reverse, block=block, num_warps=num_warps,
-                       interpret=interpret)
+                       chunk=chunk, interpret=interpret)
 
 
-def _scan_fwd(Phi, v, s, reverse, block, num_warps, interpret):
-    out = _scan(Phi, v, s, reverse, block, num_warps, interpret)
+def _scan_fwd(Phi, v, s, reverse, block, num_warps, chunk, interpret):
+    out = _scan(Phi, v, s, reverse, block, num_warps, chunk, interpret)
     return out, (Phi, out)
 
 
-def _scan_bwd(reverse, block, num_warps, interpret, res, g):
+def _scan_bwd(reverse, block, num_warps, chunk, interpret, res, g):
     # the recursion is linear in (v, s) and its transpose runs the other way in time with Phi':
     # reverse: lam_0 = g_0, lam_{k+1} = Phi_k' lam_k + g_{k+1}; d v_k = lam_k, d s = lam_N
     Phi, out = res
     PhiT = jnp.swapaxes(Phi, -1, -2)
-    kw = dict(block=block, num_warps=num_warps, interpret=interpret)
+    kw = dict(block=block, num_warps=num_warps, chunk=chunk, interpret=interpret)
     if reverse:
         lam = _scan(PhiT, g[1:], g[0], False, **kw)
         dv, ds = lam[:-1], lam[-1]
@@ -181,6 +202,7 @@ class Fused:
     Args:
         block: references per program (a power of 2).
         num_warps: Triton warps per program.
+        chunk: time steps per loop iteration (default: see :func:`affine_scan`).
         interpret: force (True) or forbid (False) interpret mode; default: off the GPU.
     """
 
@@ -188,17 +210,20 @@ class Fused:
     constant_phi = True  # backward/forward take Phi (1, n, n): loaded once per program
 
     def __init__(self, block: int = DEFAULT_BLOCK, num_warps: int | None = 4,
-                 interpret: bool | None = None):
+                 chunk: int | None = None, interpret: bool | None = None):
         if block < 1 or block & (block - 1):
             raise ValueError(f"Fused: block must be a power of 2, got {block}")
-        self.block, self.num_warps, self.interpret = block, num_warps, interpret
+        if chunk is not None and chunk < 1:
+            raise ValueError(f"Fused: chunk must be a positive int, got {chunk}")
+        self.block, self.num_warps, self.chunk = block, num_warps, chunk
+        self.interpret = interpret
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
         """``(N+1, n, n)`` R_k, by ``lax.scan`` (shared by the batch: no kernel needed)."""
         return Sequential().riccati(element, R_final, n_steps)
 
     def _run(self, Phi, v, s, reverse):
-        return _scan(Phi, v, s, reverse, self.block, self.num_warps, self.interpret)
+        return _scan(Phi, v, s, reverse, self.block, self.num_warps, self.chunk, self.interpret)
 
     def backward(self, Phi: Array, c: Array, h_final: Array) -> Array:
         """``h_k = Phi[k] h_{k+1} + c[k]``: ``Phi (N or 1, n, n)``, ``c (N, n, B)``, ``h_N (n, B)``.

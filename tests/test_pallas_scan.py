@@ -2,7 +2,9 @@
 
 On this CPU the kernels run in Pallas' interpret mode, the same kernel code as on a GPU (there
 compiled by Triton; ``experiments/check_pallas_gpu.py`` checks it there). Tiny sizes: N = 37
-steps, B = 5 references with blocks of 4 (two programs, the second padded), n = 3.
+steps, B = 5 references with blocks of 4 (two programs, the second padded), n = 3; the passes
+with 4 time steps per loop iteration (9 chunks and a remainder; the GPU's default is 8),
+elsewhere 1 (the interpreted default: shorter traces).
 
 - ``backward``/``forward`` against ``Sequential`` (an independent code path: ``lax.scan`` of a
   broadcast product), time-varying and constant ``Phi``: 1e-12 in float64, 1e-6 in float32;
@@ -24,7 +26,7 @@ import lqtjax as lqt
 from lqtjax.pallas_scan import Fused, affine_scan
 from lqtjax.strategies import STRATEGIES, Sequential, choose
 
-N, n, B, BLOCK = 37, 3, 5, 4
+N, n, B, BLOCK, CHUNK = 37, 3, 5, 4, 4  # N = 9 chunks of 4 steps and one step more
 
 
 def rel(a, b) -> float:
@@ -47,7 +49,7 @@ def passes(strategy, Phi, v, s):
 @pytest.fixture(scope="module")
 def scans(arrays):
     """Fused and sequential passes, float64 and float32, time-varying and constant Phi."""
-    fused = Fused(block=BLOCK)
+    fused = Fused(block=BLOCK, chunk=CHUNK)
 
     @jax.jit
     def run(Phi, v, s):
@@ -134,7 +136,7 @@ def test_kernels_lower_to_triton_without_a_gpu(reverse):
     """The GPU path (interpret off) lowers through Pallas' Triton rules (power-of-2 blocks,
     scalar loads of Phi, the time loop) for a CUDA target: checked here without a GPU."""
     def f(P, c, s):
-        return affine_scan(P, c, s, reverse=reverse, block=4, interpret=False)
+        return affine_scan(P, c, s, reverse=reverse, block=4, interpret=False)  # chunk 8
 
     for K in (N, 1):
         args = (jax.ShapeDtypeStruct((K, n, n), jnp.float32),
