@@ -6,7 +6,11 @@ waypoint references, x0 at rest on r_0), each for ``method`` continuous and disc
 
 - B = 1, float64, 2 DOF; B = 1024, float32, 2 and 6 DOF (all outputs);
 - the fixed cost of a direct call: ``lqt.solve`` direct vs inside the caller's ``jax.jit``,
-  B = 1, float64, 2 DOF, ``outputs=("u",)`` (target: direct within 1.2x of jit);
+  B = 1, 2 DOF, ``outputs=("u",)``, float64 and float32, N = 400, the run's N and 10, both
+  solving the coupled problem (``decouple=False``: the same program, so the difference is the
+  direct call's own cost; target: direct within 1.2x of jit);
+- decoupled plants: 6 DOF, B = 1024, float32, sequential, ``decouple=False`` (one problem of
+  n = 12) vs ``decouple=True`` (6 of n = 2, batched), and their ratio, in the same run;
 - peers, each optional (skipped with a note when not importable), float64, 2 DOF: lqrax and
   trajax (``vmap`` over a batch), Drake (B = 1), SciPy ``solve_ivp`` (a few references); per
   reference time and ``max |u_peer - u_lqtjax| / max |u_lqtjax|`` on the same problem
@@ -21,6 +25,7 @@ Usage::
 
     python experiments/bench_solve.py [--out results/bench_solve.json] [--quick]
         [--peers lqrax,trajax,drake,scipy | none] [--peer-batch 64] [--scipy-refs 2]
+        [--sections cases,fixed,decoupled,peers]
 
 ``--quick``: N = 400, B = 16 for the large batch, 2 repeats, small peer batches (for testing).
 """
@@ -58,6 +63,7 @@ WATCHDOG_S = 900.0
 ALL_OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
 METHODS = ("continuous", "discrete")
 STRATEGIES = ("sequential", "parallel")
+SECTIONS = ("cases", "fixed", "decoupled", "peers")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -141,16 +147,17 @@ def solve_call(system, weights, ref, x0, call="direct", *, dt=DT, **kw):
 
 
 def bench_case(case, batch, dof, dtype, method, strategy, repeats, floors, *, n_steps=N,
-               call="direct", outputs=ALL_OUTPUTS, dt=DT):
+               call="direct", outputs=ALL_OUTPUTS, dt=DT, decouple="auto"):
     """One benchmark row (and the solution)."""
     system, weights, ref, x0 = problem(batch, dof, dtype, n_steps)
     fn = solve_call(system, weights, ref, x0, call, dt=dt, method=method, strategy=strategy,
-                    outputs=outputs)
+                    outputs=outputs, decouple=decouple)
     first, run, sol = timed(fn, repeats)
     floor = measure_floor(ref, system.n_states, system.n_inputs, repeats, floors)
     row = {"case": case, "batch": batch, "N": n_steps, "dof": dof,
            "dtype": jnp.dtype(dtype).name, "method": method, "strategy": strategy, "call": call,
-           "outputs": list(outputs), "compile_s": max(first - run, 0.0), "run_s": run,
+           "outputs": list(outputs), "decouple": decouple,
+           "compile_s": max(first - run, 0.0), "run_s": run,
            "per_ref_us": 1e6 * run / batch, **floor, "ratio_to_floor": run / floor["floor_s"],
            "repeats": repeats}
     return row, sol
@@ -181,46 +188,76 @@ def machine_info():
 def fixed_cost(n_steps, repeats, floors):
     """Direct ``lqt.solve`` vs the same call inside the caller's ``jax.jit`` at B = 1 (u only).
 
+    Both solve the coupled problem (``decouple=False``; under the caller's jit the plant is
+    traced, so it would be coupled anyway): the same compiled program, so their difference is
+    the fixed cost of the direct call alone (validation, host checks, the status read-back).
     The two are timed interleaved (direct, jit, direct, ...) so that drifting load on a shared
-    machine hits both alike; the ratio is of the medians. At N = 10 the solve is nearly free, so
-    the difference there is the fixed cost of the direct call alone (validation, host checks, the
-    status read-back).
+    machine hits both alike; the ratio is of the medians. At N = 10 the solve is nearly free.
     """
     rows, summary = [], []
-    for method in METHODS:
-        for n in (n_steps, 10):
-            system, weights, ref, x0 = problem(1, 2, jnp.float64, n)
-            fns = {call: solve_call(system, weights, ref, x0, call, method=method,
-                                    strategy="sequential", outputs=("u",))
-                   for call in ("jit", "direct")}
-            first, runs = {}, {call: [] for call in fns}
-            for call, fn in fns.items():
-                start = time.perf_counter()
-                jax.block_until_ready(fn())
-                first[call] = time.perf_counter() - start
-            for _ in range(repeats):
+    for dtype in (jnp.float64, jnp.float32):
+        name = jnp.dtype(dtype).name
+        for method in METHODS:
+            for n in sorted({n_steps, 400, 10}, reverse=True):
+                system, weights, ref, x0 = problem(1, 2, dtype, n)
+                fns = {call: solve_call(system, weights, ref, x0, call, method=method,
+                                        strategy="sequential", outputs=("u",),
+                                        decouple=False)
+                       for call in ("jit", "direct")}
+                first, runs = {}, {call: [] for call in fns}
                 for call, fn in fns.items():
                     start = time.perf_counter()
                     jax.block_until_ready(fn())
-                    runs[call].append(time.perf_counter() - start)
-            med = {call: statistics.median(t) for call, t in runs.items()}
-            if n == n_steps:
-                floor = measure_floor(ref, system.n_states, system.n_inputs, repeats, floors)
-                for call in fns:
-                    row = {"case": "fixed", "batch": 1, "N": n, "dof": 2, "dtype": "float64",
-                           "method": method, "strategy": "sequential", "call": call,
-                           "outputs": ["u"], "compile_s": max(first[call] - med[call], 0.0),
-                           "run_s": med[call], "per_ref_us": 1e6 * med[call], **floor,
-                           "ratio_to_floor": med[call] / floor["floor_s"], "repeats": repeats,
-                           "min_s": min(runs[call])}
-                    rows.append(row)
-                    print(format_row(row), flush=True)
-            summary.append({"method": method, "N": n, "direct_s": med["direct"],
-                            "jit_s": med["jit"], "direct_min_s": min(runs["direct"]),
-                            "jit_min_s": min(runs["jit"]), "ratio": med["direct"] / med["jit"],
-                            "fixed_cost_us": 1e6 * (med["direct"] - med["jit"]),
-                            "target_ratio": 1.2,
-                            "meets_target": med["direct"] <= 1.2 * med["jit"]})
+                    first[call] = time.perf_counter() - start
+                for _ in range(repeats):
+                    for call, fn in fns.items():
+                        start = time.perf_counter()
+                        jax.block_until_ready(fn())
+                        runs[call].append(time.perf_counter() - start)
+                med = {call: statistics.median(t) for call, t in runs.items()}
+                if n == n_steps:
+                    floor = measure_floor(ref, system.n_states, system.n_inputs, repeats,
+                                          floors)
+                    for call in fns:
+                        row = {"case": "fixed", "batch": 1, "N": n, "dof": 2, "dtype": name,
+                               "method": method, "strategy": "sequential", "call": call,
+                               "outputs": ["u"], "decouple": False,
+                               "compile_s": max(first[call] - med[call], 0.0),
+                               "run_s": med[call], "per_ref_us": 1e6 * med[call], **floor,
+                               "ratio_to_floor": med[call] / floor["floor_s"],
+                               "repeats": repeats, "min_s": min(runs[call])}
+                        rows.append(row)
+                        print(format_row(row), flush=True)
+                summary.append({"method": method, "N": n, "dtype": name,
+                                "direct_s": med["direct"], "jit_s": med["jit"],
+                                "direct_min_s": min(runs["direct"]),
+                                "jit_min_s": min(runs["jit"]),
+                                "ratio": med["direct"] / med["jit"],
+                                "fixed_cost_us": 1e6 * (med["direct"] - med["jit"]),
+                                "target_ratio": 1.2,
+                                "meets_target": med["direct"] <= 1.2 * med["jit"]})
+    return rows, summary
+
+
+def decoupled_section(n_steps, batch, repeats, floors, dof=6):
+    """Coupled (n = 2 dof) vs decoupled (dof blocks of n = 2) solve of the same problem."""
+    rows, summary = [], []
+    for method in METHODS:
+        got = {}
+        for decouple in (False, True):
+            row, sol = bench_case(f"dec{dof}", batch, dof, jnp.float32, method, "sequential",
+                                  repeats, floors, n_steps=n_steps, decouple=decouple)
+            rows.append(row)
+            print(format_row(row) + f"  decouple={decouple}", flush=True)
+            got[decouple] = (row, np.asarray(sol.u))
+        (coupled, u_c), (dec, u_d) = got[False], got[True]
+        summary.append({"method": method, "batch": batch, "N": n_steps, "dof": dof,
+                        "dtype": "float32", "coupled_s": coupled["run_s"],
+                        "decoupled_s": dec["run_s"],
+                        "speedup": coupled["run_s"] / dec["run_s"],
+                        "compile_coupled_s": coupled["compile_s"],
+                        "compile_decoupled_s": dec["compile_s"],
+                        "rel_u_diff": float(np.abs(u_d - u_c).max() / np.abs(u_c).max())})
     return rows, summary
 
 
@@ -302,7 +339,13 @@ def main(argv=None):
                         help="comma-separated subset of " + ",".join(peers.PEERS) + ", or none")
     parser.add_argument("--peer-batch", type=int, default=None, help="lqrax/trajax batch")
     parser.add_argument("--scipy-refs", type=int, default=None)
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help="comma-separated subset of " + ",".join(SECTIONS))
     args = parser.parse_args(argv)
+    sections = set(args.sections.split(","))
+    if sections - set(SECTIONS):
+        parser.error(f"unknown sections {sorted(sections - set(SECTIONS))}; choose from "
+                     f"{SECTIONS}")
     n_steps = 400 if args.quick else N
     big = 16 if args.quick else 1024
     repeats = args.repeats or (2 if args.quick else 5)
@@ -319,21 +362,33 @@ def main(argv=None):
     floors, rows = {}, []
     cases = [("B1", 1, 2, jnp.float64), (f"B{big}", big, 2, jnp.float32),
              (f"B{big}", big, 6, jnp.float32)]
-    for case, batch, dof, dtype in cases:
+    for case, batch, dof, dtype in cases if "cases" in sections else ():
         for method in METHODS:
             for strategy in STRATEGIES:
                 row, _ = bench_case(case, batch, dof, dtype, method, strategy, repeats, floors,
                                     n_steps=n_steps)
                 rows.append(row)
                 print(format_row(row), flush=True)
-    fixed_rows, fixed_summary = fixed_cost(n_steps, fixed_repeats, floors)
-    rows += fixed_rows
+    fixed_summary, dec_summary = [], []
+    if "fixed" in sections:
+        fixed_rows, fixed_summary = fixed_cost(n_steps, fixed_repeats, floors)
+        rows += fixed_rows
     for s in fixed_summary:
-        print(f"fixed cost ({s['method']}, N={s['N']}): direct {1e3 * s['direct_s']:.3f} ms, "
-              f"jit {1e3 * s['jit_s']:.3f} ms (medians), difference "
-              f"{s['fixed_cost_us']:.0f} us, ratio {s['ratio']:.2f} (target <= 1.2: "
+        print(f"fixed cost ({s['method']}, {s['dtype']}, N={s['N']}): direct "
+              f"{1e3 * s['direct_s']:.3f} ms, jit {1e3 * s['jit_s']:.3f} ms (medians), "
+              f"difference {s['fixed_cost_us']:.0f} us, ratio {s['ratio']:.2f} (target <= 1.2: "
               f"{'met' if s['meets_target'] else 'MISSED'})", flush=True)
-    peer_rows = peer_section(names, n_steps, repeats, peer_batch, scipy_refs)
+    if "decoupled" in sections:
+        dec_rows, dec_summary = decoupled_section(n_steps, big, repeats, floors)
+        rows += dec_rows
+    for s in dec_summary:
+        print(f"decoupled ({s['method']}, {s['dof']} DOF, B={s['batch']}, N={s['N']}, "
+              f"{s['dtype']}): coupled {1e3 * s['coupled_s']:.1f} ms, decoupled "
+              f"{1e3 * s['decoupled_s']:.1f} ms, speed-up x{s['speedup']:.2f} (compile "
+              f"{s['compile_coupled_s']:.2f} s vs {s['compile_decoupled_s']:.2f} s), "
+              f"max |du| / max |u| {s['rel_u_diff']:.1e}", flush=True)
+    peer_rows = (peer_section(names, n_steps, repeats, peer_batch, scipy_refs)
+                 if "peers" in sections else [])
 
     report = {
         "machine": machine_info(), "quick": args.quick,
@@ -341,7 +396,8 @@ def main(argv=None):
                     "speed": SPEED, "extent": EXTENT, "x0": "rest on r_0", "S": 0},
         "floor": "jitted r (B,N+1,p) -> x,u,y,h-shaped arrays by elementwise ops; bytes = "
                  "read r + write x,u,y,h",
-        "rows": rows, "fixed_cost": fixed_summary, "peers": peer_rows,
+        "rows": rows, "fixed_cost": fixed_summary, "decoupled": dec_summary,
+        "peers": peer_rows,
     }
     print("\n" + HEADER)
     for r in rows:

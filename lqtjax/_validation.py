@@ -231,6 +231,8 @@ def check_reference(shape: tuple, n_outputs: int, D_shape: tuple) -> tuple[tuple
 def check_x0(shape: tuple, batch_shape: tuple, n_states: int) -> None:
     """Check that ``x0`` broadcasts to ``batch_shape + (n,)``."""
     target = (*batch_shape, n_states)
+    if shape == target or shape == (n_states,):  # the usual cases, without broadcast_shapes
+        return
     try:
         ok = shape[-1:] == (n_states,) and np.broadcast_shapes(shape, target) == target
     except ValueError:

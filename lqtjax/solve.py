@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from collections import OrderedDict
 from typing import NamedTuple
 
 import jax
@@ -14,6 +15,7 @@ from jax.typing import ArrayLike
 from lqtjax import _validation as V
 from lqtjax._affine import mv
 from lqtjax.adjoint import adjoint_pass, terminal_adjoint
+from lqtjax.decouple import Group, find_blocks, group_blocks, solve_blocks
 from lqtjax.maps import broadcast_maps, step_maps
 from lqtjax.riccati import riccati_pass
 from lqtjax.schemes import SCHEMES
@@ -119,10 +121,36 @@ def _finite_rows(a: Array) -> Array:
     return jnp.all(jnp.isfinite(a), axis=(0, 1))
 
 
-@functools.partial(jax.jit, static_argnames=("dt", "method", "horizon", "strategy", "outputs"))
-def _solve(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
-    return _solve_traced(system, W, reference, x0, dt=dt, method=method, horizon=horizon,
-                         strategy=strategy, outputs=outputs)
+@functools.partial(jax.jit, static_argnames=("dt", "method", "horizon", "strategy", "outputs",
+                                             "blocks"))
+def _solve(system, W, reference, x0, *, dt, method, horizon, strategy, outputs, blocks=None):
+    """The compiled solve: full matrices ``system``, ``W`` in the solve's dtype; ``reference``
+    and ``x0`` (``None``: zeros) converted to it here; ``blocks``: the groups of
+    :mod:`lqtjax.decouple` (``None``: one coupled problem)."""
+    dtype = system.A.dtype
+    reference = jnp.asarray(reference, dtype)
+    x0 = jnp.zeros((system.n_states,), dtype) if x0 is None else jnp.asarray(x0, dtype)
+    one = functools.partial(_solve_traced, dt=dt, method=method, horizon=horizon,
+                            strategy=strategy, outputs=outputs)
+    if blocks is None:
+        return one(system, W, reference, x0)
+    sol = solve_blocks(one, blocks, system, W, reference, x0)
+    # the plant and weight checks of the whole problem (a block is judged at its own size)
+    model_ok, model_bits = _model_status(system, W)
+    keep = (STATUS_REFERENCE_NONFINITE | STATUS_X0_NONFINITE
+            | jnp.where(model_ok, STATUS_ARE_UNCERTIFIED | STATUS_RESULT_NONFINITE, 0))
+    return sol._replace(status=((sol.status & keep) | model_bits).astype(jnp.int32))
+
+
+def _model_status(system, W):
+    """``(model_ok, bits)``: whether the plant and weights are finite, and their status bits."""
+    model_ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
+    weights_ok = (V.weight_diagnostics(W.P, definite=True, xp=jnp).ok
+                  & V.weight_diagnostics(W.Q, definite=False, xp=jnp).ok
+                  & V.weight_diagnostics(W.S, definite=False, xp=jnp).ok)
+    bits = (jnp.where(model_ok, 0, STATUS_MODEL_NONFINITE)
+            | jnp.where(weights_ok | ~model_ok, 0, STATUS_WEIGHTS_INVALID))
+    return model_ok, bits
 
 
 def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
@@ -148,10 +176,7 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     def public(a):  # (N+1, k, B) -> (..., N+1, k)
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
 
-    model_ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
-    weights_ok = (V.weight_diagnostics(W.P, definite=True, xp=jnp).ok
-                  & V.weight_diagnostics(W.Q, definite=False, xp=jnp).ok
-                  & V.weight_diagnostics(W.S, definite=False, xp=jnp).ok)
+    model_ok, model_bits = _model_status(system, W)
     r_ok, x0_ok = _finite_rows(r), _finite_rows(x0[None])
     in_ok = r_ok & x0_ok & model_ok
     out_ok = _finite_rows(x) & _finite_rows(h) & jnp.all(jnp.isfinite(ric.R))
@@ -161,8 +186,7 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
         out_ok &= jnp.isfinite(J)
     status = (jnp.where(r_ok, 0, STATUS_REFERENCE_NONFINITE)
               | jnp.where(x0_ok, 0, STATUS_X0_NONFINITE)
-              | jnp.where(model_ok, 0, STATUS_MODEL_NONFINITE)
-              | jnp.where(weights_ok | ~model_ok, 0, STATUS_WEIGHTS_INVALID)
+              | model_bits
               | jnp.where(ric.ok | ~in_ok, 0, STATUS_ARE_UNCERTIFIED)
               | jnp.where(out_ok | ~in_ok, 0, STATUS_RESULT_NONFINITE)).astype(jnp.int32)
     pick = {
@@ -186,10 +210,173 @@ def _check_outputs(outputs) -> tuple[str, ...]:
     return tuple(o for o in OUTPUTS if o in outputs)  # canonical order: one compile per set
 
 
+class _Prepared(NamedTuple):
+    """What :func:`solve` derives from (system, weights, dt, options) once: see ``_prepare``."""
+
+    system: LinearSystem  # full matrices in the solve's dtype (device arrays, or tracers)
+    W: Weights  # full matrices
+    blocks: tuple[Group, ...] | None  # lqtjax.decouple groups; None: solve coupled
+
+
+# (system, weights, dtypes, options) -> (_Prepared, the keyed array objects): the eager checks
+# and conversions of the small matrices, done once for repeated calls on the same inputs
+_PREPARED: OrderedDict = OrderedDict()
+_PREPARED_SIZE = 64
+_DECOUPLE = ("auto", True, False)
+
+
+_KINDS: dict[type, str] = {}  # input type -> how it is keyed (isinstance on ABCs is slow)
+
+
+def _kind(a) -> str:
+    t = type(a)
+    kind = _KINDS.get(t)
+    if kind is None:
+        if isinstance(a, jax.core.Tracer):
+            kind = "traced"
+        elif isinstance(a, jax.Array):
+            kind = "jax"
+        elif isinstance(a, np.ndarray | np.generic):
+            kind = "np"
+        elif a is None or t in (float, int):
+            kind = "py"
+        else:
+            kind = "other"
+        _KINDS[t] = kind
+    return kind
+
+
+def _key_of(a):
+    """A cache key for one small input, or ``None`` (not cacheable: traced, list, ...)."""
+    kind = _kind(a)
+    if kind == "jax":  # immutable; the entry keeps the object alive, so its id is not reused
+        return id(a)
+    if kind == "np":  # mutable: keyed on its bytes (tiny)
+        return (a.dtype.str, a.shape, a.tobytes())
+    if kind == "py":
+        return (type(a), a)
+    return None
+
+
+def _dtype_key(a):
+    if a is None:
+        return None
+    return a.dtype if _kind(a) in ("jax", "np", "traced") else False
+
+
+def _cache_key(system, weights, reference, x0, options):
+    if type(system) is not LinearSystem or type(weights) is not Weights:
+        return None
+    parts = tuple(_key_of(a) for a in (*system, *weights))
+    arrays = (_dtype_key(reference), _dtype_key(x0))
+    if any(k is None for k in parts) or any(a is False for a in arrays):
+        return None
+    return (parts, arrays, options, bool(jax.config.jax_enable_x64))
+
+
+def _on_host(arrays) -> bool:
+    """Whether every one of ``arrays`` is concrete (can be read on the host)."""
+    for a in arrays:
+        if isinstance(a, jax.core.Tracer):
+            return False
+        if isinstance(a, list | tuple) and not _on_host(a):
+            return False
+    return True
+
+
+def _staged() -> bool:
+    """Whether this call is being traced into a jaxpr (a caller's ``jit``): there even
+    constants become tracers, so the value checks of the small matrices are left to
+    ``Solution.status``, as for traced inputs."""
+    return isinstance(jnp.zeros(()), jax.core.Tracer)
+
+
+def _prepare(system, weights, reference, x0, dt, method, horizon, decouple):
+    """Checks and conversions of a call (in the order the errors are documented).
+
+    Concrete small matrices are converted and checked on the host (NumPy: no device work) and
+    put on the device once; traced ones, or any under a caller's ``jit``, go through
+    ``jax.numpy``.
+
+    Returns:
+        ``(_Prepared, reference, x0, cacheable)``, ``reference`` and ``x0`` as arrays (x0 may
+        be ``None``); ``cacheable``: the result holds no tracer.
+    """
+    V.check_inputs(system, weights, reference, x0)
+    V.check_system(system)
+    if not isinstance(reference, jax.Array | np.ndarray):
+        reference = jnp.asarray(reference)
+    dtype = V.result_dtype(*system, *weights, reference, x0)
+    host = _on_host((*system, *weights)) and not _staged()
+    xp = np if host else jnp
+    system_c = LinearSystem(*(xp.asarray(a, dtype) for a in system))
+    W = as_matrices(weights, system_c.n_outputs, system_c.n_inputs, dtype, xp)
+    batch_shape, _ = V.check_reference(reference.shape, system_c.n_outputs, system_c.D.shape)
+    if x0 is not None:
+        if not isinstance(x0, jax.Array | np.ndarray):
+            x0 = jnp.asarray(x0, dtype)
+        V.check_x0(x0.shape, batch_shape, system_c.n_states)
+    V.check_values(system_c, W, None, None, dt, method, horizon)  # small matrices only
+    blocks = _blocks(system, weights, dtype, decouple)
+    if host:
+        system_c, W = jax.device_put((system_c, W))
+    return _Prepared(system_c, W, blocks), reference, x0, host
+
+
+def _host_pattern(a, dtype):
+    """``a`` converted to ``dtype`` on the host (a float32 underflow to 0 decouples what the
+    solve sees), or ``a`` itself when it is traced."""
+    if isinstance(a, jax.core.Tracer):
+        return a
+    return np.asarray(a, dtype) if _on_host((a,)) else jnp.asarray(a)  # a list with tracers
+
+
+def _blocks(system, weights, dtype, decouple):
+    """The decoupled groups for ``decouple`` (``None``: solve coupled); see ``solve``."""
+    if decouple is False:
+        return None
+    pattern = LinearSystem(*(_host_pattern(a, dtype) for a in system))
+    blocks = find_blocks(pattern, Weights(*(None if w is None else _host_pattern(w, dtype)
+                                            for w in weights)))
+    if decouple is True and blocks is None:
+        raise ValueError("decouple=True needs concrete system matrices (the block structure is "
+                         "read from their nonzero entries), got traced ones; pass "
+                         "decouple='auto' to solve coupled under a transformation, or close "
+                         "over the system instead of passing it as an argument")
+    if decouple is True and len(blocks) == 1:
+        n, m, p = (np.shape(system.B)[0], np.shape(system.B)[1], np.shape(system.D)[0])
+        raise ValueError(f"decouple=True, but the problem (n={n}, m={m}, p={p}) does not "
+                         "decouple: the nonzero entries of A, B, D, Q, P, S connect every "
+                         "state, input and output (lqtjax.decouple.find_blocks gives one "
+                         "block); pass decouple='auto' or False")
+    return None if blocks is None or len(blocks) == 1 else group_blocks(blocks)
+
+
+def _prepared(system, weights, reference, x0, dt, method, horizon, decouple):
+    """``_prepare``, cached on the small inputs (their ids or bytes), dtypes and options."""
+    key = _cache_key(system, weights, reference, x0, (dt, method, horizon, decouple))
+    hit = None if key is None else _PREPARED.get(key)
+    if hit is None:
+        prep, reference, x0, cacheable = _prepare(system, weights, reference, x0, dt, method,
+                                                  horizon, decouple)
+        if key is not None and cacheable:
+            _PREPARED[key] = (prep, (*system, *weights))
+            while len(_PREPARED) > _PREPARED_SIZE:
+                _PREPARED.popitem(last=False)
+        return prep, reference, x0
+    _PREPARED.move_to_end(key)
+    prep = hit[0]
+    batch_shape, _ = V.check_reference(reference.shape, prep.system.n_outputs,
+                                       prep.system.D.shape)
+    if x0 is not None:
+        V.check_x0(x0.shape, batch_shape, prep.system.n_states)
+    return prep, reference, x0
+
+
 def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
           x0: ArrayLike | None = None, *, method: str = "continuous",
           horizon: str = "finite", strategy: str = "auto",
-          outputs: tuple[str, ...] = OUTPUTS) -> Solution:
+          outputs: tuple[str, ...] = OUTPUTS, decouple: str | bool = "auto") -> Solution:
     """Linear quadratic optimal tracking of sampled references (paper §3, eqs. (10)-(19)).
 
     Minimises J = 1/2 e(t_f)' S e(t_f) + 1/2 int (e' Q e + u' P u) dt with e = r - D x for
@@ -219,6 +406,13 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             the same solution to rounding.
         outputs: the fields to compute, from ``("x", "u", "y", "h", "G", "R", "cost")``;
             the others are ``None`` (the cost and u cost extra work; ask only for what you use).
+        decouple: ``"auto"`` (default): if the plant and the weights are block-diagonal (say
+            a double integrator per joint with diagonal Q, P, S, in any order of the states),
+            solve the blocks as independent small problems, batched, and assemble the same
+            ``Solution`` (:mod:`lqtjax.decouple`); the structure is read from the concrete
+            matrices (a traced plant, or a traced full weight matrix, is solved coupled).
+            ``True``: the same, but raise if the structure cannot be read or the problem does
+            not decouple. ``False``: always solve the coupled problem.
 
     Returns:
         ``Solution`` (shapes in its docstring), in the promoted dtype of the inputs.
@@ -239,23 +433,16 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
     outputs = _check_outputs(outputs)
-    V.check_inputs(system, weights, reference, x0)
-    V.check_system(system)
-    reference = jnp.asarray(reference)
-    w_arrays = tuple(weights) if isinstance(weights, Weights) else ()
-    dtype = V.result_dtype(*system, *w_arrays, reference, x0)
-    system = LinearSystem(*(jnp.asarray(a, dtype) for a in system))
-    W = as_matrices(weights, system.n_outputs, system.n_inputs, dtype)
-    batch_shape, _ = V.check_reference(reference.shape, system.n_outputs, system.D.shape)
-    x0 = jnp.zeros((system.n_states,), dtype) if x0 is None else jnp.asarray(x0, dtype)
-    V.check_x0(x0.shape, batch_shape, system.n_states)
-    V.check_values(system, W, None, None, dt, method, horizon)  # small matrices only
+    if not any(decouple is d for d in _DECOUPLE):
+        raise ValueError(f"decouple must be one of {_DECOUPLE}, got {decouple!r}")
+    prep, reference, x0 = _prepared(system, weights, reference, x0, dt, method, horizon,
+                                    decouple)
     # full float32 products on GPUs (no TF32); set around the call so that it keys the compile
     with jax.default_matmul_precision("highest"):
-        sol = _solve(system, W, reference.astype(dtype), x0, dt=dt, method=method,
-                     horizon=horizon, strategy=strategy, outputs=outputs)
-    status = V.concrete(sol.status)
-    if status is not None and status.size and np.any(status):
+        sol = _solve(prep.system, prep.W, reference, x0, dt=dt, method=method,
+                     horizon=horizon, strategy=strategy, outputs=outputs, blocks=prep.blocks)
+    status = V.concrete(sol.status)  # the one read-back: a few bytes
+    if status is not None and status.any():
         raise ValueError(f"lqtjax.solve (method={method!r}, horizon={horizon!r}, dt={dt}): "
                          + "; ".join(status_messages(status)))
     return sol

@@ -26,8 +26,11 @@ class Weights(NamedTuple):
     S: ArrayLike | None = None
 
 
-def weight_matrix(w: ArrayLike | None, size: int, name: str, dtype) -> Array:
+def weight_matrix(w: ArrayLike | None, size: int, name: str, dtype, xp=jnp) -> Array:
     """Expand a scalar / diagonal / full weight to a ``(size, size)`` matrix of ``dtype``.
+
+    ``xp``: ``jax.numpy`` (default, traceable) or ``numpy`` (on the host, for concrete weights:
+    no device work; the same values).
 
     Raises:
         ValueError: if ``w`` has any other shape; the message names ``name``.
@@ -35,15 +38,15 @@ def weight_matrix(w: ArrayLike | None, size: int, name: str, dtype) -> Array:
             float16/bfloat16), see :func:`lqtjax._validation.check_dtype`.
     """
     if w is None:
-        return jnp.zeros((size, size), dtype)
+        return xp.zeros((size, size), dtype)
     from lqtjax._validation import check_dtype  # _validation imports this module
 
     check_dtype(f"weights.{name}", w)
-    w = jnp.asarray(w, dtype)
+    w = xp.asarray(w, dtype)
     if w.ndim == 0:
-        return w * jnp.eye(size, dtype=dtype)
+        return w * xp.eye(size, dtype=dtype)
     if w.shape == (size,):
-        return jnp.diag(w)
+        return xp.diag(w)
     if w.shape == (size, size):
         return w
     raise ValueError(
@@ -52,14 +55,17 @@ def weight_matrix(w: ArrayLike | None, size: int, name: str, dtype) -> Array:
     )
 
 
-def as_matrices(weights: Weights, n_outputs: int, n_inputs: int, dtype) -> Weights:
-    """Return ``Weights`` whose fields are full matrices: Q, S ``(p, p)`` and P ``(m, m)``."""
+def as_matrices(weights: Weights, n_outputs: int, n_inputs: int, dtype, xp=jnp) -> Weights:
+    """Return ``Weights`` whose fields are full matrices: Q, S ``(p, p)`` and P ``(m, m)``.
+
+    ``xp``: as in :func:`weight_matrix`.
+    """
     if not isinstance(weights, Weights):
         hint = (" (a tuple: use lqtjax.Weights(*weights))" if isinstance(weights, tuple) else
                 "; build one with lqtjax.Weights(Q, P, S)")
         raise TypeError(f"weights must be an lqtjax.Weights, got {type(weights).__name__}{hint}")
     return Weights(
-        Q=weight_matrix(weights.Q, n_outputs, "Q", dtype),
-        P=weight_matrix(weights.P, n_inputs, "P", dtype),
-        S=weight_matrix(weights.S, n_outputs, "S", dtype),
+        Q=weight_matrix(weights.Q, n_outputs, "Q", dtype, xp),
+        P=weight_matrix(weights.P, n_inputs, "P", dtype, xp),
+        S=weight_matrix(weights.S, n_outputs, "S", dtype, xp),
     )
