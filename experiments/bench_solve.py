@@ -147,7 +147,7 @@ def solve_call(system, weights, ref, x0, call="direct", *, dt=DT, **kw):
 
 
 def bench_case(case, batch, dof, dtype, method, strategy, repeats, floors, *, n_steps=N,
-               call="direct", outputs=ALL_OUTPUTS, dt=DT, decouple="auto"):
+               call="direct", outputs=ALL_OUTPUTS, dt=DT, decouple=False):
     """One benchmark row (and the solution)."""
     system, weights, ref, x0 = problem(batch, dof, dtype, n_steps)
     fn = solve_call(system, weights, ref, x0, call, dt=dt, method=method, strategy=strategy,

@@ -11,6 +11,7 @@ from lqtjax import (
     _xla_flags,  # noqa: F401  (first: sets XLA_FLAGS before jax's backend starts)
     are,
     baselines,
+    decouple,
     laws,
     metrics,
     plotting,
@@ -50,6 +51,7 @@ __all__ = [
     "are",
     "baselines",
     "check",
+    "decouple",
     "feedforward",
     "laws",
     "metrics",

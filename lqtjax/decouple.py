@@ -3,7 +3,7 @@
 A plant of one double integrator per joint with diagonal weights is ``dof`` independent problems
 of ``n = 2`` each, not one of ``n = 2 dof``: the Riccati pass and the per-step products shrink
 from ``O(n^3)`` and ``O(n^2)`` to ``dof`` times ``O(2^3)`` and ``O(2^2)``. This module finds the
-blocks and runs them batched; :func:`lqtjax.solve` uses it (``decouple="auto"`` by default).
+blocks and runs them batched; :func:`lqtjax.solve` uses it with ``decouple="auto"`` or ``True``.
 
 The blocks are the connected components of the *coupling graph*: one node per state, input and
 output, and an edge for every nonzero entry of ``A`` (state-state), ``B`` (state-input), ``D``

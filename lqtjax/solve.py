@@ -376,7 +376,7 @@ def _prepared(system, weights, reference, x0, dt, method, horizon, decouple):
 def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
           x0: ArrayLike | None = None, *, method: str = "continuous",
           horizon: str = "finite", strategy: str = "auto",
-          outputs: tuple[str, ...] = OUTPUTS, decouple: str | bool = "auto") -> Solution:
+          outputs: tuple[str, ...] = OUTPUTS, decouple: str | bool = False) -> Solution:
     """Linear quadratic optimal tracking of sampled references (paper §3, eqs. (10)-(19)).
 
     Minimises J = 1/2 e(t_f)' S e(t_f) + 1/2 int (e' Q e + u' P u) dt with e = r - D x for
@@ -406,13 +406,16 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             the same solution to rounding.
         outputs: the fields to compute, from ``("x", "u", "y", "h", "G", "R", "cost")``;
             the others are ``None`` (the cost and u cost extra work; ask only for what you use).
-        decouple: ``"auto"`` (default): if the plant and the weights are block-diagonal (say
-            a double integrator per joint with diagonal Q, P, S, in any order of the states),
-            solve the blocks as independent small problems, batched, and assemble the same
-            ``Solution`` (:mod:`lqtjax.decouple`); the structure is read from the concrete
-            matrices (a traced plant, or a traced full weight matrix, is solved coupled).
-            ``True``: the same, but raise if the structure cannot be read or the problem does
-            not decouple. ``False``: always solve the coupled problem.
+        decouple: ``False`` (default): solve the coupled problem. ``"auto"``: if the plant
+            and the weights are block-diagonal (say a double integrator per joint with
+            diagonal Q, P, S, in any order of the states), solve the blocks as independent
+            small problems, batched, and assemble the same ``Solution``
+            (:mod:`lqtjax.decouple`); the structure is read from the concrete matrices (a
+            traced plant, or a traced full weight matrix, is solved coupled). ``True``: the
+            same, but raise if the structure cannot be read or the problem does not
+            decouple. Not the default: on a 2-core CPU at 6 DOF, B = 1024, N = 4000 it was
+            1.5x faster for ``method="continuous"`` but 0.86x for ``"discrete"``
+            (``experiments/bench_solve.py --sections decoupled``).
 
     Returns:
         ``Solution`` (shapes in its docstring), in the promoted dtype of the inputs.

@@ -21,8 +21,9 @@ S = importlib.import_module("lqtjax.solve")
 V = importlib.import_module("lqtjax._validation")
 
 DT, N = 0.05, 20
-# the default suite runs one horizon per method (each combination compiles two solves);
-# LQTJAX_DECOUPLE_ALL=1 runs all four and the continuous gradient
+# the default suite runs the finite horizon of both methods (each combination compiles two
+# solves; the infinite ones are the slowest to compile); LQTJAX_DECOUPLE_ALL=1 runs all four
+# and the continuous gradient
 ALL = os.environ.get("LQTJAX_DECOUPLE_ALL") == "1"
 opt_in = pytest.mark.skipif(not ALL, reason="set LQTJAX_DECOUPLE_ALL=1")
 FIELDS = ("x", "u", "y", "h", "G", "R", "cost")
@@ -139,9 +140,9 @@ def test_traced_matrices():
 
 
 @pytest.mark.parametrize(("method", "horizon"), [
-    ("continuous", "finite"), ("discrete", "infinite"),
+    ("continuous", "finite"), ("discrete", "finite"),
     pytest.param("continuous", "infinite", marks=opt_in),
-    pytest.param("discrete", "finite", marks=opt_in)])
+    pytest.param("discrete", "infinite", marks=opt_in)])
 def test_decoupled_equals_coupled(method, horizon, monkeypatch):
     seen = []
     real = S._solve
@@ -152,8 +153,8 @@ def test_decoupled_equals_coupled(method, horizon, monkeypatch):
 
     monkeypatch.setattr(S, "_solve", spy)
     kw = dict(method=method, horizon=horizon)
-    dec = lqt.solve(SYSTEM, WEIGHTS, REF, DT, X0, **kw)  # decouple="auto"
-    ref = lqt.solve(SYSTEM, WEIGHTS, REF, DT, X0, decouple=False, **kw)
+    dec = lqt.solve(SYSTEM, WEIGHTS, REF, DT, X0, decouple="auto", **kw)
+    ref = lqt.solve(SYSTEM, WEIGHTS, REF, DT, X0, **kw)  # default: coupled
     assert seen == [group_blocks(BLOCKS), None]
     for k in FIELDS:
         assert_close(getattr(dec, k), getattr(ref, k), 1e-10)
@@ -168,7 +169,7 @@ def test_decoupled_equals_coupled(method, horizon, monkeypatch):
 
 def test_float32_decoupled_matches_float64():
     system, weights, _ = block_problem(SHAPES, dtype=np.float32)
-    kw = dict(method="discrete", horizon="infinite")
+    kw = dict(method="continuous", horizon="finite")  # the reference's compile is shared
     dec = lqt.solve(system, weights, REF.astype(np.float32), DT, X0.astype(np.float32),
                     decouple=True, **kw)
     ref = lqt.solve(SYSTEM, WEIGHTS, REF, DT, X0, decouple=False, **kw)
