@@ -413,9 +413,9 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             (:mod:`lqtjax.decouple`); the structure is read from the concrete matrices (a
             traced plant, or a traced full weight matrix, is solved coupled). ``True``: the
             same, but raise if the structure cannot be read or the problem does not
-            decouple. Not the default: on a 2-core CPU at 6 DOF, B = 1024, N = 4000 it was
-            1.5x faster for ``method="continuous"`` but 0.86x for ``"discrete"``
-            (``experiments/bench_solve.py --sections decoupled``).
+            decouple. Not the default: on a 2-core CPU at 6 DOF, N = 4000, float32 it was
+            4.5x (continuous) and 3.7x (discrete) faster at B = 1, but at B = 1024 1.5x and
+            0.86x (``experiments/bench_solve.py --sections decoupled``).
 
     Returns:
         ``Solution`` (shapes in its docstring), in the promoted dtype of the inputs.
