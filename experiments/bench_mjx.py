@@ -41,7 +41,7 @@ import lqtjax as lqt  # noqa: E402
 from lqtjax import mjx_control as mc  # noqa: E402
 from lqtjax import mjx_models  # noqa: E402
 from lqtjax import mjx_plants as mp  # noqa: E402
-from lqtjax.cli import save_json  # noqa: E402
+from lqtjax.io import save_json  # noqa: E402
 
 DT = 1e-3
 

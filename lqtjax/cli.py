@@ -2,8 +2,8 @@
 
 ``lqtjax generate``   solve a batch of references (a built-in §5 batch, or an ``.npz`` file) and
                       write ``trajectories.npz`` plus a PNG preview.
-``lqtjax reproduce``  run the paper reproduction (``experiments/reproduce_paper.py``, on the
-                      linear models) and its MJX counterpart (``experiments/mjx_paper.py``).
+``lqtjax reproduce``  run the paper reproduction (:mod:`lqtjax.paper.linear`, on the linear
+                      models) and its MJX counterpart (:mod:`lqtjax.paper.mjx`).
 
 ``generate`` checks everything it can before it solves or writes anything (the input file, the
 shapes, ``--out``, an estimate of the memory the solve needs), and writes its outputs together
@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import json
 import math
 import os
@@ -339,38 +338,6 @@ def _generate(args) -> int:
     return 0
 
 
-def _find_experiment(name: str) -> Path:
-    for root in (Path(__file__).resolve().parents[1], Path.cwd()):
-        candidate = root / "experiments" / name
-        if candidate.exists():
-            return candidate
-    raise FileNotFoundError(f"experiments/{name} not found next to the lqtjax package or in the "
-                            "current folder: run from a checkout of the lqtjax repository")
-
-
-EXPERIMENTS = {"paper": "reproduce_paper.py", "mjx": "mjx_paper.py"}
-
-
-def _load_experiment(name: str):
-    path = _find_experiment(EXPERIMENTS[name])
-    spec = importlib.util.spec_from_file_location(f"lqtjax_experiment_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def _reproduce(args) -> int:
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    names = list(EXPERIMENTS) if args.only is None else [args.only]
-    modules = {name: _load_experiment(name) for name in names}  # fail early if one is missing
-    metrics = {name: module.run(Path(args.out)) for name, module in modules.items()}
-    print(json.dumps(metrics, indent=2, default=float))
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     from lqtjax import __version__
 
@@ -395,12 +362,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="refuse a solve estimated to need more memory than this, e.g. 8G or "
                           f"'none' (default: a quarter of physical memory, {_size(budget)})")
     gen.set_defaults(func=_generate)
-    rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
-    rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")
-    rep.add_argument("--only", choices=tuple(EXPERIMENTS), default=None,
-                     help="run one study: 'paper' (linear models, Figs 1-7) or 'mjx' (MuJoCo "
-                          "arms); default both")
-    rep.set_defaults(func=_reproduce)
+    from lqtjax import paper  # reproduce: the studies ship in the package (lqtjax/paper/)
+
+    paper.add_parser(sub)
     return parser
 
 

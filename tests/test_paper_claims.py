@@ -6,7 +6,6 @@ lag (45)) or the other laws simulated on the same plant, never numbers read off 
 
 import json
 import math
-from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -228,9 +227,8 @@ def test_short_segments_defeat_splines_not_lqt():
 
 
 @pytest.mark.slow
-def test_reproduce_paper_run(tmp_path, monkeypatch):
-    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1]))  # the repo root
-    from experiments.reproduce_paper import run
+def test_reproduce_paper_run(tmp_path):
+    from lqtjax.paper.linear import run
 
     m = run(tmp_path)
     on_disk = json.loads((tmp_path / "paper_metrics.json").read_text())
