@@ -12,7 +12,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import mujoco
-import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
@@ -24,12 +23,9 @@ from lqtjax.mjx_plants import (
     HydraulicPlant,
     ModelLike,
     Rollout,
-    _forward,
-    _io_shape,
-    _site,
-    _substeps,
     load_model,
     rollout,
+    substeps,
 )
 from lqtjax.solve import Solution, feedforward, solve
 from lqtjax.weights import Weights
@@ -54,7 +50,7 @@ def joint_dof(model: ModelLike, joint: str) -> int:
 
 
 def _check_reference(plant, reference: Array, what: str) -> None:
-    m = _io_shape(plant)[0]
+    m = plant.io_shape().m
     if reference.ndim != 2 or reference.shape[1] != m:
         coords = f"task axes {plant.task_axes}" if getattr(plant, "space", "") == "task" else "q"
         raise ValueError(
@@ -66,7 +62,7 @@ def _check_reference(plant, reference: Array, what: str) -> None:
 def tracking_system(plant: ComputedTorquePlant) -> systems.LinearSystem:
     """The linear model (3)-(4) the computed-torque loop makes of the arm: one double
     integrator per joint (``space="joint"``) or task axis (``"task"``), state ``[y; y']``."""
-    return systems.double_integrator(_io_shape(plant)[0])
+    return systems.double_integrator(plant.io_shape().m)
 
 
 def tracking_state(plant: ComputedTorquePlant, q: ArrayLike, qd: ArrayLike | None = None) -> Array:
@@ -75,11 +71,7 @@ def tracking_state(plant: ComputedTorquePlant, q: ArrayLike, qd: ArrayLike | Non
     dtype = plant.data.qpos.dtype
     q = jnp.asarray(q, dtype)
     qd = jnp.zeros_like(q) if qd is None else jnp.asarray(qd, dtype)
-    if plant.space == "joint":
-        return jnp.concatenate([q, qd])
-    p, _, pd = _site(plant.model, _forward(plant.model, plant.data, q, qd), plant.site, qd)
-    ax = np.asarray(plant.task_axes)
-    return jnp.concatenate([p[ax], pd[ax]])
+    return plant.measure(plant.forward(q, qd), q, qd)[0]
 
 
 def lqt_controller(sol: Solution, period: float, *, stride: int = 1) -> AffineController:
@@ -131,7 +123,7 @@ def lqt_track(
     """
     if not isinstance(plant, ComputedTorquePlant):
         raise TypeError(f"lqt_track needs a computed_torque_plant, got {type(plant).__name__}")
-    _substeps(period, plant.dt)
+    substeps(period, plant.dt)
     reference = jnp.asarray(reference)
     _check_reference(plant, reference, "reference")
     x0 = tracking_state(plant, q0, qd0)
@@ -193,7 +185,7 @@ def servo_controller(
     _check_reference(plant, r, "reference")
     if len(servos) != nv:
         raise ValueError(f"servos must give one laws.ServoParams per joint ({nv}), got {servos!r}")
-    _substeps(period, plant.dt)
+    substeps(period, plant.dt)
     servos = laws.ServoParams(*(jnp.asarray([s[i] for s in servos], r.dtype) for i in range(4)))
     if weights is not None:
         if any(jnp.ndim(w) > 1 for w in weights[:2]):

@@ -83,6 +83,8 @@ def two_link_arm_xml(
     ``[-0.5, 0.5] x [0.45, 1.2]`` (``|sin q2| >= 0.63``). The 1 m x 1 m "D" of
     ``references.lines_and_arcs``' defaults does not fit this arm; links of 1.0 m and 0.8 m hold
     ``-0.75 <= x <= 0.75``, ``0.5 <= y <= 1.5`` at ``|sin q2| >= 0.49``.
+    The keyframe ``"home"`` (elbow at 90 degrees, ``q = (0, pi/2)``) is where a task-space plant
+    checks the Jacobian's rank (see ``mjx_plants.computed_torque_plant``).
 
     Args:
         l1, l2: link lengths in m.
@@ -106,7 +108,9 @@ def two_link_arm_xml(
 {_payload_body(payload, f"{l2} 0 0")}      </body>
     </body>
 """
-    return _HEADER.format(name="lqtjax_two_link", dt=dt) + body + _FOOTER
+    home = '  <keyframe>\n    <key name="home" qpos="0 1.5707963267948966"/>\n  </keyframe>\n'
+    return _HEADER.format(name="lqtjax_two_link", dt=dt) + body + _FOOTER.replace(
+        "</mujoco>", home + "</mujoco>")
 
 
 def hydraulic_arm_xml(

@@ -142,7 +142,7 @@ def linear_problem(system: LinearSystem | None = None, *, dt: float, dof: int = 
 
 # ----------------------------------------------------------------------------- MJX problems
 def _stride(mp, plant, period) -> int:
-    return mp._substeps(plant.dt if period is None else period, plant.dt)
+    return mp.substeps(plant.dt if period is None else period, plant.dt)
 
 
 def _batched_rollout(mp, plant, ctrl, q0):
