@@ -66,13 +66,20 @@ class TuneResult(NamedTuple):
     train_digests: frozenset
 
 
-def gradient_mode(n_params: int, mode: str = "auto") -> str:
+def gradient_mode(n_params: int, mode: str = "auto", forward_only: bool = False) -> str:
     """``"forward"`` or ``"reverse"`` for ``n_params`` trainable scalars (``mode="auto"``:
-    forward up to :data:`FORWARD_MAX_PARAMS`, reverse above)."""
+    forward up to :data:`FORWARD_MAX_PARAMS`, reverse above). ``forward_only`` (a problem on
+    a constrained MJX plant, whose constraint solver reverse mode cannot differentiate):
+    ``"auto"`` is always forward and ``"reverse"`` raises ValueError."""
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    if forward_only and mode == "reverse":
+        raise ValueError(
+            "mode='reverse' cannot differentiate this problem: its MJX plant has constraints "
+            "(joint limits or contacts) solved in a while_loop that reverse mode does not "
+            "support; use mode='forward' or 'auto' (jax.jacfwd)")
     if mode == "auto":
-        return "forward" if n_params <= FORWARD_MAX_PARAMS else "reverse"
+        return "forward" if forward_only or n_params <= FORWARD_MAX_PARAMS else "reverse"
     return mode
 
 
@@ -149,7 +156,9 @@ def _setup(problem, params, references, mode, trainable) -> _Setup:
     n_train = sum(int(np.size(x)) for x in train)
     if n_train == 0:
         raise ValueError("nothing to tune: trainable freezes every parameter")
-    return _Setup(loss, references, treedef, mask, train, frozen, gradient_mode(n_train, mode))
+    forward_only = bool(getattr(problem, "forward_only", False))
+    return _Setup(loss, references, treedef, mask, train, frozen,
+                  gradient_mode(n_train, mode, forward_only))
 
 
 def value_and_grad(problem: TuningProblem | Callable, params: TuningParams,
@@ -241,7 +250,8 @@ def tune(problem: TuningProblem | Callable, params: TuningParams, references: Ar
         optimizer: any ``optax.GradientTransformation`` (default ``optax.adam(learning_rate)``);
             ``optax.masked`` works too, but ``trainable`` also saves the gradient's cost.
         mode: ``"auto"`` (forward mode up to :data:`FORWARD_MAX_PARAMS` trainable scalars, else
-            reverse), ``"forward"`` (``jax.jacfwd``) or ``"reverse"`` (``jax.grad``).
+            reverse; always forward for a problem with ``forward_only``, a constrained MJX
+            plant), ``"forward"`` (``jax.jacfwd``) or ``"reverse"`` (``jax.grad``).
         trainable: a pytree prefix of ``params`` with bool leaves (e.g.
             ``TuningParams(log_q=True, log_p=False, log_s=None, log_kp=True)``); frozen leaves
             keep their values. Default: every leaf.

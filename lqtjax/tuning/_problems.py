@@ -41,6 +41,8 @@ class TuningProblem(NamedTuple):
             gains) and the ``(B, nv)`` initial joint angles (None, None for a linear problem).
         check: ``(params, references) -> None``; raises ValueError for inputs that do not fit
             (called by :func:`tune` and :func:`evaluate` before they compile).
+        forward_only: True when reverse mode cannot differentiate the loss (an MJX plant with
+            joint limits or contacts): :func:`tune` then uses forward mode (``jax.jacfwd``).
     """
 
     init: Callable[[], TuningParams]
@@ -48,6 +50,7 @@ class TuningProblem(NamedTuple):
     simulate: Callable[[TuningParams, Array], tuple[Any, Any]]
     controller: Callable[[TuningParams, Array], tuple[Any, Any, Any]]
     check: Callable[[TuningParams, Array], None]
+    forward_only: bool = False
 
 
 def _check_references(references, p: int, stride: int = 1) -> Array:
@@ -63,7 +66,8 @@ def _check_references(references, p: int, stride: int = 1) -> Array:
     return r
 
 
-def _problem(init, p, m, nv, stride, where, controller, rollout, terms) -> TuningProblem:
+def _problem(init, p, m, nv, stride, where, controller, rollout, terms,
+             forward_only: bool = False) -> TuningProblem:
     def check(params, references):
         _check_params(params, p, m, nv, where)
         _check_references(references, p, stride)
@@ -79,7 +83,7 @@ def _problem(init, p, m, nv, stride, where, controller, rollout, terms) -> Tunin
     def loss(params, references):
         return terms(params, references, *simulate(params, references))
 
-    return TuningProblem(init, loss, simulate, control, check)
+    return TuningProblem(init, loss, simulate, control, check, forward_only)
 
 
 def _solve_extended(system, params, rc, dt, x0, extend: float, **kw):
@@ -175,7 +179,7 @@ def _inverse_kinematics(mp, plant, target: Array, q_guess: Array, iters: int = 6
     return jax.lax.stop_gradient(q)
 
 
-def computed_torque_problem(plant, *, tau_max: ArrayLike, period: float | None = None,
+def computed_torque_problem(plant, *, tau_max: ArrayLike | None = None, period: float | None = None,
                             objective: Objective | None = None, horizon: str = "finite",
                             method: str = "discrete", extend: float = 0.5,
                             q_guess: ArrayLike | None = None,
@@ -190,7 +194,9 @@ def computed_torque_problem(plant, *, tau_max: ArrayLike, period: float | None =
 
     Args:
         plant: from ``mjx_plants.computed_torque_plant`` (``space="joint"`` or ``"task"``).
-        tau_max: joint torque limits [N m], scalar or ``(nv,)``.
+        tau_max: joint torque limits [N m], scalar or ``(nv,)``; default the limits the
+            plant's model declares (``plant.limits.tau_max``: actuator ``ctrlrange`` /
+            ``forcerange`` times the gear, URDF ``effort``), which must cover every joint.
         period: controller period (default ``plant.dt``), a multiple of ``plant.dt``.
         objective: :class:`Objective`; horizon, method: as ``lqt.solve`` (``"discrete"``: the
             exact zero-order-hold problem of the sampled law).
@@ -210,6 +216,12 @@ def computed_torque_problem(plant, *, tau_max: ArrayLike, period: float | None =
     p = nv if plant.space == "joint" else len(plant.task_axes)
     stride, per = _stride(mp, plant, period), plant.dt if period is None else float(period)
     dtype = plant.data.qpos.dtype
+    if tau_max is None:
+        tau_max = np.asarray(plant.limits.tau_max if plant.limits else np.full(nv, np.inf))
+        if not np.all(np.isfinite(tau_max)):
+            raise ValueError(f"tau_max not given and the model declares no torque limit for "
+                             f"every joint (limits read: {tau_max.tolist()}); pass tau_max or "
+                             "add actuators with ctrlrange/forcerange")
     tau_lim = _vec(tau_max, nv, "tau_max", dtype)
     guess = plant.model.qpos0 + 0.5 if q_guess is None else jnp.asarray(q_guess, dtype)
     ax = np.asarray(plant.task_axes)
@@ -231,10 +243,11 @@ def computed_torque_problem(plant, *, tau_max: ArrayLike, period: float | None =
 
     init = functools.partial(init_params, paper, p, p, dtype=dtype)
     rollout = functools.partial(_batched_rollout, mp, plant)
-    return _problem(init, p, p, None, stride, "computed-torque", controller, rollout, terms)
+    return _problem(init, p, p, None, stride, "computed-torque", controller, rollout, terms,
+                    plant.constrained)
 
 
-def hydraulic_problem(plant, *, period: float = 0.01, u_max: float = 1.0,
+def hydraulic_problem(plant, *, period: float = 0.01, u_max: float | None = None,
                       pressure_max: ArrayLike | None = None, kp: ArrayLike | None = None,
                       objective: Objective | None = None, method: str = "continuous",
                       extend: float = 0.5, bandwidth: float = 18.5) -> TuningProblem:
@@ -250,8 +263,10 @@ def hydraulic_problem(plant, *, period: float = 0.01, u_max: float = 1.0,
         plant: from ``mjx_plants.hydraulic_plant`` with ``measurement="position"``; ``K`` of
             (39) per joint is ``-B / D`` of its servo parameters.
         period: controller period [s] (the TR400: 100 Hz), a multiple of ``plant.dt``.
-        u_max: valve limit ``|u_v| <= u_max`` on the commanded (pre-saturation) valve signal.
-        pressure_max: optional load-pressure limits (plant units), scalar or ``(nv,)``.
+        u_max: valve limit ``|u_v| <= u_max`` on the commanded (pre-saturation) valve signal;
+            default the plant's ``u_max`` (given, or the model's actuator ``ctrlrange``), else 1.
+        pressure_max: load-pressure limits (plant units), scalar or ``(nv,)``; default the
+            model's torque limits over ``D_m`` where it declares them for every joint, else none.
         kp: the hand-set P gains of ``init`` (default ``bandwidth / K``: servo bandwidth
             ``K Kp = 18.5 rad/s`` as TR400 joint 1); ``init`` uses ``Q = Kp^2, P = 1``.
         objective: :class:`Objective`; method: as ``lqt.solve``.
@@ -266,6 +281,12 @@ def hydraulic_problem(plant, *, period: float = 0.01, u_max: float = 1.0,
     dtype = plant.data.qpos.dtype
     K = jnp.asarray(-plant.params.B / plant.params.D, dtype)
     kp0 = _vec(bandwidth / K if kp is None else kp, nv, "kp", dtype)
+    if u_max is None:
+        u_max = 1.0 if plant.u_max is None else plant.u_max
+    if pressure_max is None and plant.limits is not None:
+        tau_lim = np.asarray(plant.limits.tau_max)
+        if np.all(np.isfinite(tau_lim)):
+            pressure_max = tau_lim / np.asarray(plant.params.D_m)
     p_lim = _vec(pressure_max, nv, "pressure_max", dtype)
     u_lim = _vec(u_max, nv, "u_max", dtype)
     system = LinearSystem(jnp.zeros((nv, nv), dtype), jnp.diag(K), jnp.eye(nv, dtype=dtype))
@@ -287,4 +308,5 @@ def hydraulic_problem(plant, *, period: float = 0.01, u_max: float = 1.0,
         return init_params(Weights(kp0**2, 1.0), nv, nv, kp=kp0, dtype=dtype)
 
     rollout = functools.partial(_batched_rollout, mp, plant)
-    return _problem(init, nv, nv, nv, stride, "hydraulic", controller, rollout, terms)
+    return _problem(init, nv, nv, nv, stride, "hydraulic", controller, rollout, terms,
+                    plant.constrained)
