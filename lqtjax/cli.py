@@ -2,6 +2,7 @@
 
 ``lqtjax generate``   solve a batch of references (a built-in §5 batch, or an ``.npz`` file) and
                       write ``trajectories.npz`` plus a PNG preview.
+``lqtjax tune``       tune the LQT weights from a TOML/JSON config (:mod:`lqtjax.tuning.command`).
 ``lqtjax reproduce``  run the paper reproduction (:mod:`lqtjax.paper.linear`, on the linear
                       models) and its MJX counterpart (:mod:`lqtjax.paper.mjx`).
 
@@ -363,8 +364,10 @@ def build_parser() -> argparse.ArgumentParser:
                           f"'none' (default: a quarter of physical memory, {_size(budget)})")
     gen.set_defaults(func=_generate)
     from lqtjax import paper  # reproduce: the studies ship in the package (lqtjax/paper/)
+    from lqtjax.tuning import command as tune_command
 
     paper.add_parser(sub)
+    tune_command.add_parser(sub)
     return parser
 
 
