@@ -9,7 +9,9 @@ The config (every table optional but ``[references]`` needs ``file`` or the buil
                                  # (relative to the config file)
     space = "task"               # computed_torque: "joint" or "task"
     dt = 0.001                   # plant step [s] (MJX: default the model's timestep)
+    site = "ee"                  # MJX: the end-effector site ("" for none, e.g. a URDF)
     dof = 2                      # linear: axes
+    method = "continuous"        # linear: lqt.solve's method ("discrete": exact ZOH)
     [limits]                     # each optional; MJX plants default to the model's limits
     tau_max = [25.0, 6.0]        # computed_torque: joint torques [N m]
     u_max = 8.0                  # linear: acceleration; hydraulic: valve command
@@ -52,7 +54,7 @@ import numpy as np
 
 KINDS = ("linear", "computed_torque", "hydraulic")
 _TABLES = {
-    "plant": {"kind", "model", "space", "dt", "dof", "site", "period"},
+    "plant": {"kind", "model", "space", "dt", "dof", "site", "period", "method"},
     "limits": {"tau_max", "u_max", "pressure_max"},
     "references": {"file", "batch", "n_steps", "seed", "speed", "extent", "center", "waypoints",
                    "lead", "held_out"},
@@ -104,8 +106,9 @@ def build_problem(cfg: dict, path: Path):
     lim = {k: _get(cfg, "limits", k, None, vec, path) for k in _TABLES["limits"]}
     if kind == "linear":
         dof = _get(cfg, "plant", "dof", 2, int, path)
+        method = _get(cfg, "plant", "method", "continuous", str, path)
         prob = tn.linear_problem(dt=1e-3 if dt is None else float(dt), dof=dof,
-                                 u_max=lim["u_max"], extend=0.3)
+                                 u_max=lim["u_max"], extend=0.3, method=method)
         return prob, {"kind": kind, "dof": dof, "dt": 1e-3 if dt is None else float(dt)}
     from lqtjax import mjx_plants as mp
 
@@ -116,7 +119,7 @@ def build_problem(cfg: dict, path: Path):
             raise ValueError(f"{path}: [plant] model {model!r} is neither a built-in "
                              f"{sorted(mp.BUILTIN_MODELS)} nor a file")
     dt = None if dt is None else float(dt)
-    site = _get(cfg, "plant", "site", "ee", str, path)
+    site = _get(cfg, "plant", "site", "ee", str, path) or None  # "": no end-effector site
     if kind == "computed_torque":
         space = _get(cfg, "plant", "space", "joint", str, path)
         plant = mp.computed_torque_plant(model or "two_link", space=space, dt=dt, site=site)
