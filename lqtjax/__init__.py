@@ -15,6 +15,7 @@ from lqtjax import (
     metrics,
     plotting,
     references,
+    servos,
     systems,
 )
 from lqtjax.are import solve_continuous_are, solve_discrete_are
@@ -31,7 +32,7 @@ __version__ = "0.2.0"
 # works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_control``, ``lqt.mjx_models``,
 # ``lqt.tuning``
 # (which needs optax).
-_LAZY = ("mjx_control", "mjx_models", "mjx_plants", "tuning")
+_LAZY = ("mjx_control", "mjx_load", "mjx_models", "mjx_plants", "paper", "tuning")
 
 
 def __getattr__(name):
@@ -54,12 +55,15 @@ __all__ = [
     "laws",
     "metrics",
     "mjx_control",
+    "mjx_load",
     "mjx_models",
     "mjx_plants",
+    "paper",
     "parabolic_blend",
     "plotting",
     "references",
     "rest_state",
+    "servos",
     "solve",
     "solve_continuous_are",
     "solve_discrete_are",
