@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import sys
 
 import numpy as np
 import pytest
@@ -29,12 +30,15 @@ trainable = ["log_q"]
 """
 
 
-def test_tune_end_to_end(tmp_path, capsys):
+def test_tune_end_to_end(tmp_path, capsys, monkeypatch):
     cfg = tmp_path / "tune.toml"
     cfg.write_text(TINY)
     out = tmp_path / "out"
-    assert cli.main(["tune", "--config", str(cfg), "--out", str(out), "--quiet"]) == 0
-    printed = json.loads(capsys.readouterr().out)
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # no tqdm: plain progress lines
+    assert cli.main(["tune", "--config", str(cfg), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    printed = json.loads(captured.out)  # stdout is the JSON summary alone ...
+    assert captured.err.count("step ") == 1 and "loss" in captured.err  # ... progress on stderr
     assert sorted(os.listdir(out)) == ["history.csv", "history.json", "loss.png", "weights.json"]
     summary = json.loads((out / "weights.json").read_text())
     assert {k: v for k, v in printed.items() if k != "outputs"} == summary

@@ -43,9 +43,11 @@ Writes, together (:class:`lqtjax.io.AtomicFiles`) into ``out``: ``weights.json``
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
+import sys
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -230,6 +232,15 @@ def _tolist(x) -> Any:
     return None if x is None else np.asarray(x).tolist()
 
 
+def _tune(tn, prob, init, train, cfg, path, progress):
+    t = lambda k, d, ty: _get(cfg, "tune", k, d, ty, path)  # noqa: E731
+    return tn.tune(prob, init, train, steps=t("steps", 50, int),
+                    learning_rate=float(t("learning_rate", 0.05, (int, float))),
+                    mode=t("mode", "auto", str), trainable=_trainable(cfg, path, init),
+                    patience=t("patience", None, int), batch_size=t("batch_size", None, int),
+                    seed=t("seed", 0, int), progress=progress)
+
+
 def run_tune(config_path, out: str | None = None, *, progress: bool = True) -> dict:
     """Run ``lqtjax tune`` on the config at ``config_path``; returns the summary it writes to
     ``weights.json`` (``out`` overrides ``[output] out``)."""
@@ -247,12 +258,8 @@ def run_tune(config_path, out: str | None = None, *, progress: bool = True) -> d
         raise ValueError(f"{path}: [references] held_out must be in [0, B = {refs.shape[0]}), "
                          f"got {held}")
     train, test = refs[: refs.shape[0] - held], refs[refs.shape[0] - held:]
-    t = lambda k, d, ty: _get(cfg, "tune", k, d, ty, path)  # noqa: E731
-    res = tn.tune(prob, init, train, steps=t("steps", 50, int),
-                  learning_rate=float(t("learning_rate", 0.05, (int, float))),
-                  mode=t("mode", "auto", str), trainable=_trainable(cfg, path, init),
-                  patience=t("patience", None, int), batch_size=t("batch_size", None, int),
-                  seed=t("seed", 0, int), progress=progress)
+    with contextlib.redirect_stdout(sys.stderr):  # progress lines (no tqdm) off the JSON
+        res = _tune(tn, prob, init, train, cfg, path, progress)
     w = res.weights
     summary = {
         "weights": {"Q": _tolist(w.Q), "P": _tolist(w.P), "S": _tolist(w.S), "Kp": _tolist(res.kp)},
