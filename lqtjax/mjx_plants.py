@@ -7,7 +7,7 @@ every ``period`` and held (zero-order hold) while the MuJoCo arm steps at the fi
 class implementing :class:`MJXPlant` -- ``io_shape()`` (controller outputs and the measured
 state), ``initial_state(q0, qd0, actuator0)``, ``evaluate(state, g, f, u_held, sample)`` (one
 MJX evaluation: measure, command, joint torques, accelerations) and ``integrate(state, qacc,
-u)`` (one step). A new arm is one new class beside these two:
+u)`` (one step). A new arm is one new class (:class:`RigidArm` has the shared MJX steps):
 
 * :class:`ComputedTorquePlant` (:func:`computed_torque_plant`) -- electric drives under computed
   torque. Joint space, eq. (2): ``tau = M(q) u + c(q, q')``; task space (§5): ``tau = M J^-1
@@ -240,8 +240,9 @@ def _site_bias_acc(m: mjx.Model, d: mjx.Data, site: int, qd: Array) -> Array:
     return (jdot * mask[:, None]).T @ qd
 
 
-class _Arm:
-    """What every rigid-arm kind shares: the MJX forward pass and MuJoCo's Euler step."""
+class RigidArm:
+    """A base for rigid-arm plant kinds: the MJX forward pass, the joint accelerations under
+    applied torques and MuJoCo's Euler step (needs ``model``, ``data``, ``dt``, ``constrained``)."""
 
     def forward(self, q: Array, qd: Array) -> mjx.Data:
         """``fwd_position`` and ``fwd_velocity`` at ``(q, q')``."""
@@ -252,7 +253,8 @@ class _Arm:
         d = mjx.fwd_acceleration(self.model, d.replace(qfrc_applied=tau))
         return mjx.solve(self.model, d).qacc if self.constrained else d.qacc_smooth
 
-    def _joints_step(self, state: PlantState, qacc: Array) -> tuple[Array, Array]:
+    def euler_joints(self, state: PlantState, qacc: Array) -> tuple[Array, Array]:
+        """``(q+, q'+)``: ``q'+ = q' + dt q''``, ``q+ = q + dt q'+``."""
         qd = state.qd + self.dt * qacc  # semi-implicit Euler (MuJoCo's)
         return state.q + self.dt * qd, qd
 
@@ -263,7 +265,7 @@ class _Arm:
     ["dt", "space", "site", "task_axes", "constrained", "limits"],
 )
 @dataclasses.dataclass(frozen=True)
-class ComputedTorquePlant(_Arm):
+class ComputedTorquePlant(RigidArm):
     """A rigid arm under computed torque; the law uses ``nominal`` (None: the plant's model).
 
     ``limits``: the model's :class:`ModelLimits` (torque limits from its actuators).
@@ -312,14 +314,14 @@ class ComputedTorquePlant(_Arm):
         return (q, qd, p, pd, u, tau, act), self.qacc(d, tau), u
 
     def integrate(self, state, qacc, u) -> PlantState:
-        return PlantState(*self._joints_step(state, qacc), state.actuator)
+        return PlantState(*self.euler_joints(state, qacc), state.actuator)
 
 
 # ------------------------------------------------------------------------------ hydraulics
 @_pytree(["model", "data", "params"],
          ["dt", "site", "measurement", "u_max", "constrained", "limits"])
 @dataclasses.dataclass(frozen=True)
-class HydraulicPlant(_Arm):
+class HydraulicPlant(RigidArm):
     """A rigid arm with one load-pressure servo (5)-(6) per joint, under independent control."""
 
     model: mjx.Model
@@ -360,7 +362,7 @@ class HydraulicPlant(_Arm):
 
     def integrate(self, state, qacc, u) -> PlantState:
         """Euler for the arm; the exact exponential step of (5) with ``q'+`` held."""
-        q, qd = self._joints_step(state, qacc)
+        q, qd = self.euler_joints(state, qacc)
         prm = self.params
         x = prm.C * self.dt
         small = jnp.abs(x) < 1e-6

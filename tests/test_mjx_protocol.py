@@ -213,7 +213,7 @@ def test_constrained_plant_forward_gradient_matches_finite_differences():
 # ----------------------------------------------------------------------------- the protocol
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
-class _DirectTorque(mp._Arm):
+class _DirectTorque(mp.RigidArm):
     """A third plant kind, written outside mjx_plants: the controller commands joint torques
     ``tau = G [q; q'] + f`` directly (no model inversion)."""
 
@@ -235,7 +235,7 @@ class _DirectTorque(mp._Arm):
         return (state.q, state.qd, None, None, u, u, state.actuator), self.qacc(d, u), u
 
     def integrate(self, state, qacc, u):
-        return mp.PlantState(*self._joints_step(state, qacc), state.actuator)
+        return mp.PlantState(*self.euler_joints(state, qacc), state.actuator)
 
 
 def test_a_new_plant_kind_needs_no_change_to_rollout():
