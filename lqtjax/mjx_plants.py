@@ -53,7 +53,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from lqtjax import servos, systems
+from lqtjax import servos
 from lqtjax.mjx_load import (  # noqa: F401 (re-exported: the model-loading API of the plants)
     BUILTIN_MODELS,
     ModelLike,
@@ -65,6 +65,11 @@ from lqtjax.mjx_load import (  # noqa: F401 (re-exported: the model-loading API 
     model_limits,
     site_id,
     with_payload,
+)
+from lqtjax.servos import (  # noqa: F401 (re-exported: the servo parameters of the plants)
+    HydraulicParams,
+    hydraulic_params,
+    third_order_params,
 )
 
 
@@ -125,16 +130,6 @@ class AffineController:
         sampled every ``period`` (feedforward ``(..., N+1, m)``; gains are not broadcast)."""
         gains, x, u = jnp.asarray(gains), jnp.asarray(x), jnp.asarray(u)
         return cls(gains, u - jnp.einsum("kmn,...kn->...km", gains, x), float(period))
-
-
-class HydraulicParams(NamedTuple):
-    """Per-joint load-pressure servo (5)-(6), each ``(nv,)``: ``p_L' = C p_L + D q' + B u_v``,
-    ``tau = D_m p_L`` (``C < 0`` in 1/s, ``D < 0``, ``B > 0``, ``D_m > 0`` torque per pressure)."""
-
-    C: Array
-    D: Array
-    B: Array
-    D_m: Array
 
 
 class IOShape(NamedTuple):
@@ -436,31 +431,6 @@ def computed_torque_plant(
         nom = _put(nom_m)[:2]
     return ComputedTorquePlant(mx, dx, *nom, dt, space, sid, task_axes, constrained,
                                model_limits(base))
-
-
-def hydraulic_params(
-    omega_h: ArrayLike,
-    zeta: ArrayLike,
-    K: ArrayLike,
-    inertia: ArrayLike,
-    displacement: ArrayLike = 1.0,
-) -> HydraulicParams:
-    """Servo parameters (5)-(6) from the third-order joint model (7)-(9), per joint ``(nv,)``.
-
-    ``C = -2 zeta omega_h``, ``D = -omega_h^2 J / D_m``, ``B = K omega_h^2 J / D_m`` with ``J``
-    the joint inertia (e.g. :func:`joint_inertia`) and ``D_m`` the motor displacement (torque per
-    unit pressure; the default 1 measures ``p_L`` in N m); :func:`systems.servo_to_load_pressure`
-    per joint (its ``Dq, Kv`` are ``D, B`` here).
-    """
-    args = (omega_h, zeta, K, inertia, displacement)
-    w, z, k, J, dm = jnp.broadcast_arrays(*(jnp.asarray(a, float) for a in args))
-    return HydraulicParams(*systems.servo_to_load_pressure(w, z, k, J, dm), D_m=dm)
-
-
-def third_order_params(params: HydraulicParams, inertia: ArrayLike) -> tuple[Array, Array, Array]:
-    """Inverse of :func:`hydraulic_params`: ``(omega_h, zeta, K)`` of (7)-(9) for inertia ``J``."""
-    w = jnp.sqrt(-params.D_m * params.D / jnp.asarray(inertia))
-    return w, -params.C / (2.0 * w), -params.B / params.D
 
 
 def hydraulic_plant(

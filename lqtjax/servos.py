@@ -1,13 +1,20 @@
 """Hydraulic joint servos: the third-order joint (7)-(9) and its P gain, the plant side of §6.
 
-:class:`ServoParams` describes a servo (the plants carry it: :mod:`lqtjax.mjx_plants`); the §6
+:class:`ServoParams` describes a servo as the third-order joint (7)-(9) with its P gain; the §6
 control laws (:mod:`lqtjax.laws.hydraulic`) take it as their design model.
+:class:`HydraulicParams` is the same servo as the load-pressure model (5)-(6) that the MJX
+hydraulic arm carries per joint (:func:`hydraulic_params`, :func:`third_order_params` convert).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax.numpy as jnp
+from jax import Array
+from jax.typing import ArrayLike
+
+from lqtjax import systems
 from lqtjax.systems import LinearSystem, hydraulic_servo
 
 
@@ -41,3 +48,39 @@ TR400_JOINT1 = ServoParams(omega_h=50.0, zeta=0.35, K=1.0, kp=18.5)
 def servo_plant(params: ServoParams, dtype=None) -> LinearSystem:
     """The full third-order joint (7)-(9) of ``params``."""
     return hydraulic_servo(params.omega_h, params.zeta, params.K, dtype)
+
+
+class HydraulicParams(NamedTuple):
+    """Per-joint load-pressure servo (5)-(6), each ``(nv,)``: ``p_L' = C p_L + D q' + B u_v``,
+    ``tau = D_m p_L`` (``C < 0`` in 1/s, ``D < 0``, ``B > 0``, ``D_m > 0`` torque per pressure)."""
+
+    C: Array
+    D: Array
+    B: Array
+    D_m: Array
+
+
+def hydraulic_params(
+    omega_h: ArrayLike,
+    zeta: ArrayLike,
+    K: ArrayLike,
+    inertia: ArrayLike,
+    displacement: ArrayLike = 1.0,
+) -> HydraulicParams:
+    """Servo parameters (5)-(6) from the third-order joint model (7)-(9), per joint ``(nv,)``.
+
+    ``C = -2 zeta omega_h``, ``D = -omega_h^2 J / D_m``, ``B = K omega_h^2 J / D_m`` with ``J``
+    the joint inertia (e.g. ``mjx_plants.joint_inertia``) and ``D_m`` the motor displacement
+    (torque per unit pressure; the default 1 measures ``p_L`` in N m);
+    :func:`lqtjax.systems.servo_to_load_pressure`
+    per joint (its ``Dq, Kv`` are ``D, B`` here).
+    """
+    args = (omega_h, zeta, K, inertia, displacement)
+    w, z, k, J, dm = jnp.broadcast_arrays(*(jnp.asarray(a, float) for a in args))
+    return HydraulicParams(*systems.servo_to_load_pressure(w, z, k, J, dm), D_m=dm)
+
+
+def third_order_params(params: HydraulicParams, inertia: ArrayLike) -> tuple[Array, Array, Array]:
+    """Inverse of :func:`hydraulic_params`: ``(omega_h, zeta, K)`` of (7)-(9) for inertia ``J``."""
+    w = jnp.sqrt(-params.D_m * params.D / jnp.asarray(inertia))
+    return w, -params.C / (2.0 * w), -params.B / params.D
