@@ -20,6 +20,7 @@ from lqtjax import (
     metrics,
     plotting,
     references,
+    servos,
     systems,
     waypoints,
 )
@@ -39,7 +40,7 @@ __version__ = "0.3.0.dev0"
 # works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_control``, ``lqt.mjx_models``,
 # ``lqt.tuning``
 # (which needs optax).
-_LAZY = ("mjx_control", "mjx_models", "mjx_plants", "tuning")
+_LAZY = ("mjx_control", "mjx_load", "mjx_models", "mjx_plants", "paper", "tuning")
 
 
 def __getattr__(name):
@@ -70,12 +71,15 @@ __all__ = [
     "laws",
     "metrics",
     "mjx_control",
+    "mjx_load",
     "mjx_models",
     "mjx_plants",
+    "paper",
     "parabolic_blend",
     "plotting",
     "references",
     "rest_state",
+    "servos",
     "solve",
     "solve_constrained",
     "solve_continuous_are",

@@ -4,8 +4,9 @@
                       CSV/JSON/NPZ, or dense references in an ``.npz``) and write
                       ``trajectories.npz``, ``metadata.json``, PNG previews and per-path
                       exports (formats: :mod:`lqtjax.formats`).
-``lqtjax reproduce``  run the paper reproduction (``experiments/reproduce_paper.py``, on the
-                      linear models) and its MJX counterpart (``experiments/mjx_paper.py``).
+``lqtjax tune``       tune the LQT weights from a TOML/JSON config (:mod:`lqtjax.tuning.command`).
+``lqtjax reproduce``  run the paper reproduction (:mod:`lqtjax.paper.linear`, on the linear
+                      models) and its MJX counterpart (:mod:`lqtjax.paper.mjx`).
 
 ``generate`` checks everything it can before it solves or writes anything (the input file, the
 shapes, ``--out``, an estimate of the memory the solve needs), and writes its outputs together
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.util
 import json
 import math
 import os
@@ -626,38 +626,6 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
     return 0
 
 
-def _find_experiment(name: str) -> Path:
-    for root in (Path(__file__).resolve().parents[1], Path.cwd()):
-        candidate = root / "experiments" / name
-        if candidate.exists():
-            return candidate
-    raise FileNotFoundError(f"experiments/{name} not found next to the lqtjax package or in the "
-                            "current folder: run from a checkout of the lqtjax repository")
-
-
-EXPERIMENTS = {"paper": "reproduce_paper.py", "mjx": "mjx_paper.py"}
-
-
-def _load_experiment(name: str):
-    path = _find_experiment(EXPERIMENTS[name])
-    spec = importlib.util.spec_from_file_location(f"lqtjax_experiment_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def _reproduce(args) -> int:
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    names = list(EXPERIMENTS) if args.only is None else [args.only]
-    modules = {name: _load_experiment(name) for name in names}  # fail early if one is missing
-    metrics = {name: module.run(Path(args.out)) for name, module in modules.items()}
-    print(json.dumps(metrics, indent=2, default=float))
-    return 0
-
-
 def build_parser() -> argparse.ArgumentParser:
     from lqtjax import __version__
 
@@ -714,12 +682,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="with chunks: start afresh instead of keeping finished chunks")
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(func=_generate)
-    rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
-    rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")
-    rep.add_argument("--only", choices=tuple(EXPERIMENTS), default=None,
-                     help="run one study: 'paper' (linear models, Figs 1-7) or 'mjx' (MuJoCo "
-                          "arms); default both")
-    rep.set_defaults(func=_reproduce)
+    from lqtjax import paper  # reproduce: the studies ship in the package (lqtjax/paper/)
+    from lqtjax.tuning import command as tune_command
+
+    paper.add_parser(sub)
+    tune_command.add_parser(sub)
     return parser
 
 
