@@ -45,17 +45,23 @@ def _sym(X):
 
 
 def riccati_step(element, R_next: Array) -> Array:
-    """``R_k = J + A' R (I + C R)^-1 A`` with ``C = Lc Lc'``, written with one SPD solve.
+    """``R_k = J + A' R (I + C R)^-1 A`` with ``C = Lc Lc'``, in Joseph form with one SPD solve.
 
-    ``(I + C R)^-1 = I - Lc (I + Lc' R Lc)^-1 Lc' R``: the solve is of a symmetric matrix
-    ``>= I`` (an unrolled Cholesky that fuses inside a scan, see ``lqtjax._affine.spd_solve``).
+    With the gain ``K = (I + Lc' R Lc)^-1 Lc' R`` (the solve is of a symmetric matrix ``>= I``:
+    an unrolled Cholesky that fuses inside a scan, see ``lqtjax._affine.spd_solve``),
+    ``R (I + C R)^-1 = (I - Lc K)' R (I - Lc K) + K' K``: a sum of PSD terms, so rounding cannot
+    make R indefinite. The shorter ``R - R Lc K`` cancels where R is huge along some directions
+    (a stiff terminal weight on an unstable plant): it lost definiteness and overflowed within
+    30 steps on a draw of the fuzz suite (Q = 0, S = 2.7e6, open-loop rate 6/s).
     """
     A, Lc, J = element.A, element.Lc, element.J
+    n = A.shape[0]
     RL = mm(R_next, Lc)
     S = jnp.eye(Lc.shape[1], dtype=Lc.dtype) + mm(Lc.T, RL)
-    RA = mm(R_next, A)
-    T = spd_solve(S, mm(RL.T, A))  # (q, n)
-    return _sym(J + mm(A.T, RA - mm(RL, T)))
+    K = spd_solve(S, RL.T)  # (q, n)
+    M = mm(jnp.eye(n, dtype=A.dtype) - mm(Lc, K), A)  # (I - Lc K) A
+    KA = mm(K, A)
+    return _sym(J + mm(M.T, mm(R_next, M)) + mm(KA.T, KA))
 
 
 class Sequential:
