@@ -409,7 +409,7 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             (``lax.associative_scan``, O(log N) depth), ``"fused"`` (the adjoint and forward
             passes as Pallas kernels, one per pass, for large batches on a GPU; interpreted,
             slowly, on other backends; reverse-mode derivatives only) or ``"auto"`` (README,
-            "Strategies"). All give the same solution to rounding.
+            "Strategies (measured)"). All give the same solution to rounding.
         outputs: the fields to compute, from ``("x", "u", "y", "h", "G", "R", "cost")``;
             the others are ``None`` (the cost and u cost extra work; ask only for what you use).
         decouple: ``False`` (default): solve the coupled problem. ``"auto"``: if the plant

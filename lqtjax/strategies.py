@@ -294,7 +294,10 @@ def choose(strategy: str):
     ``"fused"`` runs its Pallas kernels compiled on a GPU and in interpret mode (exact, slow: for
     tests) on any other backend.
 
-    The crossover was measured with ``experiments/bench_solve.py`` (README, "Strategies").
+    ``"auto"`` follows the measurements of ``experiments/bench_gpu.py`` and
+    ``experiments/bench_crossover.py`` (README, "Strategies (measured)"): on an H200, parallel
+    was the fastest at every batch size and horizon measured (B = 1 to 16,384, N = 4000 and
+    100,000); on a CPU, sequential (the least work) was the fastest at every size.
     """
     if strategy == "auto":
         strategy = "sequential" if jax.default_backend() == "cpu" else "parallel"
