@@ -629,7 +629,11 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
 def build_parser() -> argparse.ArgumentParser:
     from lqtjax import __version__
 
-    parser = argparse.ArgumentParser(prog="lqtjax", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="lqtjax", description="Trajectories with gains and feedforward by linear quadratic "
+        "optimal tracking (Egeland & Lunde): generate a batch, tune the weights, reproduce the "
+        "paper.", epilog="Exit codes: 0 success, 2 bad input or other error, 130 interrupted "
+        "(SIGINT), 143 terminated (SIGTERM).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     gen = sub.add_parser("generate", help="solve a batch of references and write trajectories")
