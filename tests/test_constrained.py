@@ -207,6 +207,7 @@ def test_time_scale_returns_feasible_factor():
     assert np.abs(ts.y[1, -1] - refs[1, -1]).max() <= 1e-3 * (1 + 1e-3)
 
 
+@full  # ~33 s of compilation (the unrolled scan): in make test-limits, out of the 15-minute default
 def test_gradients_of_unrolled_solve_match_finite_differences():
     system, _, ref, dt, limits = _sine_case()
 

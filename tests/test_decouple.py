@@ -167,6 +167,7 @@ def test_decoupled_equals_coupled(method, horizon, monkeypatch):
     assert np.all(np.asarray(dec.R)[:, ~mask] == 0) and np.abs(np.asarray(dec.R)[:, mask]).max()
 
 
+@opt_in  # 30-50 s of compilation on 2 cores: kept out of the default suite's 15 minutes
 def test_float32_decoupled_matches_float64():
     system, weights, _ = block_problem(SHAPES, dtype=np.float32)
     kw = dict(method="continuous", horizon="finite")  # the reference's compile is shared
