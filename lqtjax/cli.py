@@ -600,15 +600,15 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
     length = inputs.length.reshape(-1)
     extras = (mask, length) if x0 is None else (mask, length, x0)
 
-    def solve_chunk(refs, mask_c, length_c, *x0_c):
-        res = dict(solver.solve_chunk(np.asarray(refs), *(np.asarray(a) for a in x0_c)))
+    def solve_chunk(refs, mask_c, length_c, *x0_c):  # refs: sharded over the local devices
+        res = dict(solver.solve_chunk(refs, *x0_c))
         return {**res, **solver.shared(), "reference": np.asarray(refs),
                 "mask": np.asarray(mask_c), "length": np.asarray(length_c)}
 
     out.mkdir(parents=True, exist_ok=True)
     manifest = lqt_batch.run_chunks(
         solve_chunk, flat, out, chunk_size=plan.chunk_size, metadata=meta, extras=extras,
-        shared=("t", "G"), progress=not args.no_progress, shard=False,
+        shared=("t", "G"), progress=not args.no_progress, shard=True,
         resume=not args.no_resume)
     solve_s = time.perf_counter() - start
     with AtomicFiles(out) as files:
