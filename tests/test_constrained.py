@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import scipy.linalg
+from exact import zoh_np
 
 import lqtjax as lqt
 from lqtjax import constrained as C
@@ -26,14 +26,6 @@ def _triple_integrator(dof, dtype=None):
     Z = jnp.zeros_like(I)
     return LinearSystem(jnp.block([[Z, I, Z], [Z, Z, I], [Z, Z, Z]]),
                         jnp.concatenate([Z, Z, I]), jnp.concatenate([I, Z, Z], axis=1))
-
-
-def _zoh(A, B, dt):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * dt)
-    return E[:n, :n], E[:n, n:]
 
 
 def _ipm(H, g, G, h, iters=200):
@@ -65,7 +57,7 @@ def _dense_qp(system, W, r, x0, dt, limits, terminal=None):
     p, m = D.shape[0], B.shape[1]  # scalar weights (all these tests use)
     Q, P = float(W.Q) * np.eye(p), float(W.P) * np.eye(m)
     S = (0.0 if W.S is None else float(W.S)) * np.eye(p)
-    Ad, Bd = _zoh(A, B, dt)
+    Ad, Bd = zoh_np(A, B, dt)
     n, m = B.shape
     N = r.shape[0] - 1
     Phi = np.stack([np.linalg.matrix_power(Ad, k) for k in range(N + 1)])  # (N+1, n, n)
@@ -173,7 +165,7 @@ def test_bounds_hold_on_random_paths_batched_and_warm_start():
     assert np.all(np.abs(x[..., 4:6]) <= amax * (1 + 1e-3))
     assert np.all(np.abs(u) <= jmax * (1 + 1e-3))
     assert np.abs(x[..., 2:4]).max() > 0.99 * vmax.min()  # the limits bind somewhere
-    Ad, Bd = _zoh(*(np.asarray(a) for a in system[:2]), dt)  # dynamics hold exactly
+    Ad, Bd = zoh_np(*(np.asarray(a) for a in system[:2]), dt)  # dynamics hold exactly
     np.testing.assert_allclose(x[:, 1:], x[:, :-1] @ Ad.T + u[:, :-1] @ Bd.T, atol=1e-10)
     rev = C.solve_constrained(system, W, refs[::-1], dt, limits, x0[::-1])  # paths independent
     np.testing.assert_allclose(rev.u[::-1], sol.u, atol=1e-12)
