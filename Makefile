@@ -31,7 +31,7 @@ clean:
 	rm -rf results .pytest_cache .ruff_cache
 
 # property-based fuzzing against the independent oracles (tests/oracles.py), long profile:
-# 10,000 discrete and 1,000 continuous examples; summary in results/fuzz_report.json
+# 11,000 discrete and 1,200 continuous draws (>= 10,000 / 1,000 counted); summary in results/fuzz_report.json
 fuzz: $(VENV)/.installed
 	mkdir -p results
 	LQTJAX_FUZZ=long LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_REPORT=results/fuzz_report.json \

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -31,6 +32,25 @@ class RiccatiSolution(NamedTuple):
     ok: Array
 
 
+def _psd_terminal(D: Array, S: Array) -> Array:
+    """``D'SD + diag(gamma (|D|'|S||D|) 1)``, ``gamma = 2 p eps``: ``R_N`` made PSD in rounding.
+
+    The fallback of :func:`riccati_pass` where the pass from ``D'SD`` overflowed. With a
+    rank-deficient S on an unstable plant R is rank deficient in exact arithmetic; the rounding
+    of ``D'SD`` (either sign, up to ``gamma (|D|'|S||D|)_ij`` per entry) lands in its null space
+    and the plant amplifies a negative part like ``exp(2 lambda t)`` until ``I + C R`` is
+    indefinite (seven false rejections of the long fuzz profile: ``Q = 0``, rank-1 S, open-loop
+    rate 3/s over 4-20 s). The added diagonal dominates that rounding, so the perturbation is
+    positive: the answer is that of a terminal weight within rounding of D'SD, as the sparse
+    KKT oracle (which keeps S's rounding-level positive eigenvalues) computes. It is only a
+    fallback because it weighs, at rounding level, states the outputs do not see: where the
+    plain pass is finite that changes nothing useful and can move ill-conditioned answers.
+    """
+    gamma = 2 * D.shape[0] * jnp.finfo(D.dtype).eps
+    bound = jnp.abs(D).T @ jnp.abs(S) @ jnp.abs(D)
+    return D.T @ S @ D + jnp.diag(gamma * bound.sum(axis=1))
+
+
 def riccati_pass(scheme, model, strategy, n_steps: int, horizon: str) -> RiccatiSolution:
     """The Riccati pass of ``model`` on a grid of ``n_steps + 1`` points.
 
@@ -47,6 +67,8 @@ def riccati_pass(scheme, model, strategy, n_steps: int, horizon: str) -> Riccati
     if horizon == "finite":
         D, S = model.system.D, model.weights.S
         R = strategy.riccati(model.element, D.T @ S @ D, n_steps)  # (15)-(16)
+        R = jax.lax.cond(jnp.all(jnp.isfinite(R)), lambda: R, lambda: strategy.riccati(
+            model.element, _psd_terminal(D, S), n_steps))
         ok = jnp.asarray(True)
     else:
         X, ok = scheme.infinite(model)

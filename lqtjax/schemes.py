@@ -231,10 +231,12 @@ class Discrete:
         """Steady state of ``h = Acl' h - dt D'Q r`` for the reference held at ``r (p, B)``."""
         aux, el = model.aux, model.element
         p = r.shape[0]
-        C = el.Lc @ el.Lc.T
-        n = C.shape[0]
-        # I - Acl = (I + C X)^-1 (C X - (Ad - I)), Acl = (I + C X)^-1 Ad
-        ImAcl = jnp.linalg.solve(jnp.eye(n, dtype=C.dtype) + C @ X, C @ X - aux.AdmI)
+        # I - Acl = -((Ad - I) + Bd G), G = -(Pd + Bd'X Bd)^-1 Bd'X Ad (an m x m SPD solve).
+        # The equal (I + C X)^-1 (C X - (Ad - I)) solves with I + C X, whose condition grows
+        # with the gains: u was 9e-8 off on a long-profile draw (q/p = 3e5, rho dt = 3660).
+        BX = aux.Bd.T @ X
+        G = -jnp.linalg.solve(_sym(aux.Pd + BX @ aux.Bd), BX @ aux.Ad)
+        ImAcl = -(aux.AdmI + aux.Bd @ G)
         return jnp.linalg.solve(ImAcl.T, -el.Eta[:, :p] @ r)
 
     def gains(self, model: Model, R: Array) -> Gains:

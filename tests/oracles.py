@@ -48,6 +48,21 @@ def zoh(A, B, dt):
     return zoh_np(A, B, dt)
 
 
+def steady_adjoint(A, B, D, Q, P, dt, r_held):
+    """``h = -(I - Acl')^-1 dt D'Q r`` of the reference held at ``r_held (p,)``: ``(n,)``.
+
+    ``I - Acl = -((Ad - I) + Bd G)`` with ``Ad - I = A int_0^dt exp(A s) ds`` read off SciPy's
+    expm of ``[[A, I], [0, 0]] dt``: the naive ``I - (Ad + Bd G)`` cancels when dt is small
+    against the closed loop (the fuzz draw with rho(Acl) = 1 - 4e-5 lost 5e-9 there)."""
+    n = A.shape[0]
+    _, G, _, _ = dare_gain(A, B, D, Q, P, dt)
+    _, Bd = zoh(A, B, dt)
+    block = np.zeros((2 * n, 2 * n))
+    block[:n, :n], block[:n, n:] = A, np.eye(n)
+    AdmI = A @ scipy.linalg.expm(block * dt)[:n, n:]
+    return np.linalg.solve(-(AdmI + Bd @ G).T, -dt * D.T @ Q @ r_held)
+
+
 def foh(A, B, dt):
     """Exact step of z' = A z + B w for w linear on [0, dt]: z1 = Ad z0 + G0 w0 + G1 w1."""
     return foh_maps(A, B, dt)
@@ -84,7 +99,10 @@ def _solve_refined(K, rhs, iters=3):
         s = np.sqrt(np.maximum(abs(Ks).max(axis=1).toarray().ravel(), 1e-300))
         dr /= s
         Ks = scipy.sparse.diags(dr) @ K @ scipy.sparse.diags(dr)
-    lu = scipy.sparse.linalg.splu(Ks.tocsc())
+    try:
+        lu = scipy.sparse.linalg.splu(Ks.tocsc())
+    except RuntimeError as err:  # "Factor is exactly singular" (a long-profile draw)
+        raise OracleError(f"sparse KKT factorisation failed: {err}") from err
     sol = dr[:, None] * lu.solve(dr[:, None] * rhs)
     for _ in range(iters):
         res = rhs - K @ sol
@@ -92,8 +110,12 @@ def _solve_refined(K, rhs, iters=3):
     return sol
 
 
-def discrete_kkt(A, B, D, Q, P, S, r, x0, dt) -> Result:
-    """Finite-horizon ZOH problem as a sparse KKT solve; r (N+1, p) or (batch, N+1, p)."""
+def discrete_kkt(A, B, D, Q, P, S, r, x0, dt, *, terminal=None) -> Result:
+    """Finite-horizon ZOH problem as a sparse KKT solve; r (N+1, p) or (batch, N+1, p).
+
+    ``terminal = (X, h_N)`` replaces the terminal cost ``1/2 e_N' S e_N`` by the state-space
+    ``1/2 x_N' X x_N + h_N' x_N`` (h_N: ``(n,)``, unbatched r only); the reported cost still
+    uses S (as ``lqt.solve`` does for every horizon)."""
     r = np.asarray(r, float)
     batched = r.ndim == 3
     rb = r if batched else r[None]
@@ -103,6 +125,8 @@ def discrete_kkt(A, B, D, Q, P, S, r, x0, dt) -> Result:
     Ad, Bd = zoh(A, B, dt)
     nz = N * (n + m)  # z = (u_0, x_1, u_1, x_2, ..., u_{N-1}, x_N)
     Qx, Sx = dt * D.T @ Q @ D, D.T @ S @ D
+    if terminal is not None:
+        Sx = np.asarray(terminal[0], float)
     blocks = []
     for k in range(N):
         blocks += [dt * P, Sx if k == N - 1 else Qx]
@@ -126,7 +150,10 @@ def discrete_kkt(A, B, D, Q, P, S, r, x0, dt) -> Result:
     rhs = np.zeros((nz + N * n, rb.shape[0]))
     for b in range(rb.shape[0]):
         for k in range(1, N + 1):
-            w = D.T @ S @ rb[b, N] if k == N else dt * D.T @ Q @ rb[b, k]
+            if k < N:
+                w = dt * D.T @ Q @ rb[b, k]
+            else:
+                w = D.T @ S @ rb[b, N] if terminal is None else -np.asarray(terminal[1], float)
             rhs[(k - 1) * (n + m) + m:k * (n + m), b] = w
         rhs[nz:nz + n, b] = Ad @ x0b[b]
     sol = _solve_refined(K, rhs)
@@ -139,6 +166,37 @@ def discrete_kkt(A, B, D, Q, P, S, r, x0, dt) -> Result:
     return out if batched else out[0]
 
 
+def _dare_residual(Ad, Bd, Qd, Pd, X):
+    BX = Bd.T @ X
+    R = Ad.T @ X @ Ad - X - (BX @ Ad).T @ np.linalg.solve(Pd + BX @ Bd, BX @ Ad) + Qd
+    return np.abs(R).max() / max(np.abs(X).max(), 1e-300)
+
+
+def _hewer_refine(Ad, Bd, Qd, Pd, X, steps=3):
+    """Newton-Hewer steps from SciPy's X (kept only while they lower the DARE residual).
+
+    SciPy's Schur-based DARE loses digits where the closed loop has a pole near 1 (a slow plant
+    sampled fast): a long-profile draw had a relative residual of 1.4e-10 and X 2.6e-6 off, which
+    the constant-gain DP oracle then amplified by 1 / (1 - rho(Acl)) = 1e4. Each step solves
+    the Stein equation ``X = Acl' X Acl + Qd + G' Pd G`` of the current gain (quadratic
+    convergence from a stabilising X)."""
+    best = _dare_residual(Ad, Bd, Qd, Pd, X)
+    for _ in range(steps):
+        if not np.all(np.isfinite(X)):
+            break
+        G = -np.linalg.solve(Pd + Bd.T @ X @ Bd, Bd.T @ X @ Ad)
+        Acl = Ad + Bd @ G
+        if spectral_radius(Acl) >= 1:
+            break
+        Xn = scipy.linalg.solve_discrete_lyapunov(Acl.T, Qd + G.T @ Pd @ G)
+        Xn = 0.5 * (Xn + Xn.T)
+        res = _dare_residual(Ad, Bd, Qd, Pd, Xn) if np.all(np.isfinite(Xn)) else np.inf
+        if not res < best:
+            break
+        X, best = Xn, res
+    return X
+
+
 def dare_gain(A, B, D, Q, P, dt):
     """Stabilising DARE of the ZOH problem: X, G, F (u = G x + F h_{k+1}), Acl."""
     Ad, Bd = zoh(A, B, dt)
@@ -146,6 +204,7 @@ def dare_gain(A, B, D, Q, P, dt):
         X = scipy.linalg.solve_discrete_are(Ad, Bd, dt * D.T @ Q @ D, dt * P)
     except (np.linalg.LinAlgError, ValueError) as err:
         raise OracleError(f"DARE failed: {err}") from err
+    X = _hewer_refine(Ad, Bd, dt * D.T @ Q @ D, dt * P, X)
     W = dt * P + Bd.T @ X @ Bd
     G = -np.linalg.solve(W, Bd.T @ X @ Ad)
     F = -np.linalg.solve(W, Bd.T)
@@ -167,7 +226,7 @@ def discrete_dp(A, B, D, Q, P, S, r, x0, dt, *, horizon="finite", terminal="stea
     if horizon == "infinite":
         _, G, F, Acl = dare_gain(A, B, D, Q, P, dt)
         if terminal == "steady":
-            h[N] = -np.linalg.solve(np.eye(n) - Acl.T, DQ @ r[N])
+            h[N] = steady_adjoint(A, B, D, Q, P, dt, r[N])
         for k in range(N - 1, -1, -1):
             Gs[k], Fs[k] = G, F
             h[k] = Acl.T @ h[k + 1] - DQ @ r[k]

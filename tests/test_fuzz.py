@@ -10,7 +10,7 @@ Every draw is classified (see ``classify``):
 The suite fails on wrong, silent_nan and false_rejection.
 
 Profiles (hypothesis, derandomised): ``LQTJAX_FUZZ=fast`` (default, ~1 min on 2 cores) and
-``LQTJAX_FUZZ=long`` (``make fuzz``: 10,000 discrete and 1,000 continuous examples, each with
+``LQTJAX_FUZZ=long`` (``make fuzz``: 11,000 discrete and 1,200 continuous examples, each with
 BATCH references). ``LQTJAX_FUZZ_COLLECT=1`` records every example and fails once at the end
 (``test_zz_fuzz_summary``) so the counts are complete; ``LQTJAX_FUZZ_REPORT=path`` writes the
 summary JSON (counts per class and error vs rho*dt per (method, horizon)).
@@ -51,7 +51,8 @@ BATCH = 2  # references per solve (one compile, one Riccati pass, BATCH oracle s
 EXAMPLES = {
     "fast": {"discrete": 35, "continuous": 10},
     "medium": {"discrete": 400, "continuous": 60},
-    "long": {"discrete": 5000, "continuous": 500},
+    "long": {"discrete": 5500, "continuous": 600},  # infinite draws that fail
+    # valid_infinite are skipped, so the counted totals stay above 10,000 and 1,000
 }[PROFILE]
 # (n, m, p), N, dt: a small set, so the jit cache (keyed on shapes and dt) is reused
 _FAST_CONFIGS = [((1, 1, 1), 20, 1e-3), ((2, 1, 1), 30, 1e-2), ((3, 2, 2), 40, 5e-2)]
@@ -193,11 +194,19 @@ def oracle(pr, method, horizon, b):
 
 
 def second_oracle(pr, method, horizon, b):
-    """An independent second oracle for the same draw, or None (discrete infinite: none)."""
+    """An independent second oracle for the same draw."""
     args = (pr["A"], pr["B"], pr["D"], pr["Q"], pr["P"], pr["S"], pr["r"][b], pr["x0"][b],
             pr["dt"])
     if method == "discrete":
-        return O.discrete_dp(*args) if horizon == "finite" else None
+        if horizon == "finite":
+            return O.discrete_dp(*args)
+        # the infinite horizon as the finite problem whose terminal cost is the exact
+        # cost-to-go of the held reference (refined DARE X, steady adjoint h_N): a sparse KKT
+        # solve, independent of the DP oracle's recursion
+        X = O.dare_gain(*(pr[k] for k in "ABDQP"), pr["dt"])[0]
+        hN = (O.steady_adjoint(*(pr[k] for k in "ABDQP"), pr["dt"], pr["r"][b][-1])
+              if TERMINAL == "steady" else np.zeros(X.shape[0]))
+        return O.discrete_kkt(*args, terminal=(X, hN))
     if pr["rho_dt"] <= BVP_MAX_RHO_DT:
         return O.continuous_ivp(*args, horizon=horizon, terminal=TERMINAL)
     return O.continuous_bvp(*args, horizon=horizon, terminal=TERMINAL)
@@ -224,6 +233,51 @@ def metrics(pr):
     return {"rho_dt": rho * pr["dt"], "rho_f_dt": rho_f * pr["dt"]}
 
 
+def cost_condition(pr, method, ref) -> float:
+    """``max(1, (sum_k |dJ/dx_k| |x|_max + |dJ/du_k| |u|_max) / |J|)`` at the oracle's answer.
+
+    The relative change of J when x and u move by a relative 1 (in max norm): the cost of a
+    huge terminal weight is a difference of huge terms (a draw with S = 1e13: J = 87 with
+    |D'S e_N| |x_N| = 1e4), so its relative error is that of x times this."""
+    D, Q, P, S, dt = pr["D"], pr["Q"], pr["P"], pr["S"], pr["dt"]
+    r = pr["r"][0] if ref.x.shape[0] == pr["r"].shape[1] else None
+    if r is None:
+        return 1.0
+    e = r - ref.x @ D.T
+    w = np.full(e.shape[0], dt)
+    if method == "continuous":  # trapezoid weights of the oracle's quadrature, roughly
+        w[0] = w[-1] = dt / 2
+    else:
+        w[-1] = 0.0
+    gx = np.abs(w[:, None] * (e @ Q) @ D).sum() * np.abs(ref.x).max()
+    gx += np.abs(D.T @ S @ e[-1]).sum() * np.abs(ref.x).max()
+    u = ref.u[: e.shape[0] - (method == "discrete")]
+    gu = np.abs(dt * u @ P).sum() * max(np.abs(u).max(), 1e-300)
+    return max(1.0, (gx + gu) / max(abs(ref.cost), 1e-14))
+
+
+def sensitivity(pr, method, horizon, refs_u, refs_x, refs_J):
+    """How far the primary oracle moves when the data move by rounding: the largest error
+    (as `_errors`) between its answer and its answers for ``S + 2p eps max|S| I`` and for A with
+    each entry moved by 4 eps relative (seeded signs). An answer within SPREAD_FACTOR times this
+    is the exact answer of data perturbed at the dtype's rounding (backward stable), so a draw
+    whose answer such perturbations change beyond tol is ill-conditioned, not wrong: e.g.
+    S with eigenvalues 2.4e-3 and 1.1e13 (the small one is S's own rounding), or a plant growing
+    like exp(38) over the horizon."""
+    eps = np.finfo(float).eps
+    p = pr["S"].shape[0]
+    sign = np.random.default_rng(pr["seed"] % 2**32).choice([-1.0, 1.0], pr["A"].shape)
+    worst = 0.0
+    for change in ({"S": pr["S"] + 2 * p * eps * np.abs(pr["S"]).max() * np.eye(p)},
+                   {"A": pr["A"] * (1 + 4 * eps * sign)}):
+        try:
+            moved = [oracle({**pr, **change}, method, horizon, b) for b in range(BATCH)]
+        except O.OracleError:
+            continue
+        worst = max(worst, *_errors(pr, method, refs_u, refs_x, refs_J, moved))
+    return worst
+
+
 _CLEAR_EVERY = 200  # compiled solves to keep: the long profile compiles thousands of them
 
 
@@ -239,7 +293,11 @@ def classify(pr, method, horizon):
     try:
         refs = [oracle(pr, method, horizon, b) for b in range(BATCH)]
     except O.OracleError:
-        return None  # the oracle cannot solve this draw: skip it
+        try:  # e.g. an exactly singular sparse KKT factor: the second oracle serves alone
+            refs = [second_oracle(pr, method, horizon, b) for b in range(BATCH)]
+            rec["oracle"] = "second"
+        except O.OracleError:
+            return None  # neither oracle can solve this draw: skip it
     try:
         sol = lqt.solve(lqt.LinearSystem(pr["A"], pr["B"], pr["D"]),
                         lqt.Weights(pr["Q"], pr["P"], pr["S"]), pr["r"], pr["dt"], pr["x0"],
@@ -264,7 +322,10 @@ def classify(pr, method, horizon):
              else O.care_gain(A, B, D, Q, P)[0])
         are_err = O.rel_err(np.asarray(sol.R[0]), X, 1e-10)
         ec = max(ec, are_err)
-    rec.update(err_u=eu, err_x=ex, err_cost=ec)  # err_cost includes R vs the ARE (infinite)
+    # the cost is computed from x and u: its error is theirs times its condition number
+    kappa = max(cost_condition(pr, method, ref) for ref in refs)
+    ec_run, ec = ec, max(ec / kappa, are_err)
+    rec.update(err_u=eu, err_x=ex, err_cost=ec, err_cost_raw=ec_run, cost_cond=kappa)
     tol = tolerance(method, rec)
     rec["class"] = "ok" if max(eu, ex, ec) <= tol else "wrong"
     if rec["class"] == "wrong":
@@ -275,16 +336,19 @@ def classify(pr, method, horizon):
             seconds = [second_oracle(pr, method, horizon, b) for b in range(BATCH)]
         except O.OracleError:
             seconds = [None]
+        refs_u = np.stack([o.u for o in refs])
+        refs_x = np.stack([o.x for o in refs])
+        refs_J = np.array([o.cost for o in refs])
+        spread, best = 0.0, max(eu, ex, ec)
         if all(o is not None for o in seconds):
-            refs_u = np.stack([o.u for o in refs])
-            refs_x = np.stack([o.x for o in refs])
-            refs_J = np.array([o.cost for o in refs])
             spread = max(_errors(pr, method, refs_u, refs_x, refs_J, seconds))
             err2 = max(*_errors(pr, method, u, x, J, seconds), are_err)
-            best = min(max(eu, ex, ec), err2)
+            best = min(best, err2)
             rec.update(oracle_spread=spread, err_second_oracle=err2)
-            if best <= max(tol, SPREAD_FACTOR * spread):
-                rec["class"] = "ok_ill_conditioned"
+        sens = sensitivity(pr, method, horizon, refs_u, refs_x, refs_J)
+        rec["sensitivity"] = sens
+        if best <= max(tol, SPREAD_FACTOR * max(spread, sens)):
+            rec["class"] = "ok_ill_conditioned"
     return rec
 
 
@@ -519,3 +583,50 @@ def test_zz_fuzz_summary():
     if COLLECT:
         bad = Counter(r["class"] for r in RECORDS if r["class"] in BAD)
         assert not bad, {k: s["counts"] for k, s in summary.items()}
+
+
+# ----------------------------------------------------------------------------- long-profile finds
+# Draws of the long profile (tests/fuzz_regressions.npz, saved from LQTJAX_FUZZ_DUMP pickles).
+def _saved(name):
+    data = np.load(os.path.join(os.path.dirname(__file__), "fuzz_regressions.npz"))
+    pr = {k: data[f"{name}/{k}"] for k in ("A", "B", "D", "Q", "P", "S", "r", "x0")}
+    pr.update(dt=float(data[f"{name}/dt"]), cfg="saved", seed=0, qp=1.0, rkind="saved")
+    return pr
+
+
+# parallel compiles for ~30 s on 2 cores: in the longer profiles only
+@pytest.mark.parametrize("strategy", ["sequential", "blocked"]
+                         + ([] if PROFILE == "fast" else ["parallel"]))
+def test_regression_e_stiff_terminal_unstable_plant_is_solved(strategy):
+    """Q = 0, rank-1 S on a plant with open-loop rate 3/s over 4 s: the pass from D'SD
+    overflowed (a false rejection); the PSD fallback solves it. The draw is ill-conditioned
+    (the states S does not weigh grow freely: the two oracles' x differ by 0.9), u is not."""
+    pr = _saved("stiff_terminal_unstable")
+    sol = lqt.solve(lqt.LinearSystem(pr["A"], pr["B"], pr["D"]),
+                    lqt.Weights(pr["Q"], pr["P"], pr["S"]), pr["r"], pr["dt"], pr["x0"],
+                    method="discrete", strategy=strategy)
+    ref = O.discrete_kkt(*(pr[k] for k in "ABDQPS"), pr["r"][0], pr["x0"][0], pr["dt"])
+    assert np.all(np.isfinite(np.asarray(sol.u)))
+    u_gain = max(1.0, float(np.abs(np.linalg.solve(pr["P"], pr["B"].T)).max()))
+    assert O.rel_err(np.asarray(sol.u[0])[:-1], ref.u, FLOOR * u_gain) < 1e-3
+    if strategy == "sequential":
+        assert classify(pr, "discrete", "finite")["class"] in ("ok", "ok_ill_conditioned")
+
+
+def test_regression_f_steady_adjoint_with_high_gains():
+    """q/p = 3e5, rho dt = 3660: the steady adjoint solved with I + C X lost 1e-7 in u;
+    through I - Acl = -((Ad - I) + Bd G) it agrees with both oracles to 1e-13."""
+    pr = _saved("steady_adjoint_high_gain")
+    rec = classify(pr, "discrete", "infinite")
+    assert rec["class"] == "ok" and max(rec["err_u"], rec["err_x"]) < 1e-11, rec
+
+
+def test_regression_g_oracle_dare_refined_near_unit_pole():
+    """SciPy's DARE was 2.6e-6 off (residual 1.4e-10) with a closed-loop pole at 1 - 1e-4;
+    the oracle's Newton-Hewer refinement and lqtjax agree to 2e-12."""
+    pr = _saved("slow_pole_dare")
+    A, B, D, Q, P, dt = (*(pr[k] for k in "ABDQP"), pr["dt"])
+    X = O.dare_gain(A, B, D, Q, P, dt)[0]
+    sol = lqt.solve(lqt.LinearSystem(A, B, D), lqt.Weights(Q, P, pr["S"]), pr["r"], dt,
+                    pr["x0"], method="discrete", horizon="infinite", outputs=("R",))
+    assert O.rel_err(np.asarray(sol.R[0]), X, 1e-300) < 1e-11  # was 2.6e-6 against raw SciPy
