@@ -14,7 +14,7 @@ from jax.typing import ArrayLike
 
 from lqtjax import _validation as V
 from lqtjax._affine import mv
-from lqtjax.adjoint import adjoint_pass, terminal_adjoint
+from lqtjax.adjoint import adjoint_pass, terminal_adjoint, terminal_step
 from lqtjax.decouple import Group, find_blocks, group_blocks, solve_blocks
 from lqtjax.maps import broadcast_maps, step_maps
 from lqtjax.riccati import riccati_pass
@@ -169,7 +169,9 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
         maps = broadcast_maps(constant, n_steps)
         if getattr(strat, "constant_phi", False):  # a (1, n, n) Phi: read once, not N times
             maps = maps._replace(Phi=constant.Phi)
-    h = adjoint_pass(strat, maps, r, terminal_adjoint(scheme, model, ric.R[0], r[-1], horizon))
+    h_prev = terminal_step(model, r) if horizon == "finite" else None
+    h = adjoint_pass(strat, maps, r, terminal_adjoint(scheme, model, ric.R[0], r[-1], horizon),
+                     h_prev)
     x = forward_pass(strat, maps, h, r, x0)
     gains = scheme.gains(model, ric.R)
     want = set(outputs)

@@ -630,3 +630,14 @@ def test_regression_g_oracle_dare_refined_near_unit_pole():
     sol = lqt.solve(lqt.LinearSystem(A, B, D), lqt.Weights(Q, P, pr["S"]), pr["r"], dt,
                     pr["x0"], method="discrete", horizon="infinite", outputs=("R",))
     assert O.rel_err(np.asarray(sol.R[0]), X, 1e-300) < 1e-11  # was 2.6e-6 against raw SciPy
+
+
+@pytest.mark.parametrize("name, bound", [("stiff_terminal_last_control", 1e-10),
+                                         ("stiff_terminal_growing_plant", 1e-4)])
+def test_regression_h_stiff_terminal_first_adjoint_step(name, bound):
+    """S = 5e10 against P = 1.8 (rho_f dt = 1.4e9), and S = 4e4 on a plant growing like
+    exp(38) over the horizon: h_{N-1} = Phi'h_N with Phi = (I + C R_N)^-1 A formed by
+    cancellation put 1e-7 into every h_k and the last control 1e-3 (relative) off; computed by
+    push-through (lqtjax.adjoint.terminal_step) u matches both oracles to 4e-12 and 7e-6."""
+    rec = classify(_saved(name), "discrete", "finite")
+    assert rec["class"] == "ok" and rec["err_u"] < bound, rec
