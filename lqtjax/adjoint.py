@@ -43,7 +43,10 @@ def terminal_step(model, reference: Array) -> Array:
     rr = jnp.concatenate([reference[-2], reference[-1]], axis=0)  # (2p, B)
     e = reference[-1] - D @ (el.Bb @ rr)  # r_N - D b_{N-1}, (p, B)
     M = jnp.eye(p, dtype=Y.dtype) + Y @ Y.T
-    w = L @ jnp.linalg.solve(0.5 * (M + M.T), L.T @ e)  # (p, B)
+    # the (p, p) inverse is shared; applied by a product, which a batch-sharded e keeps
+    # sharded (a solve with a sharded right-hand side made XLA all-gather it)
+    Minv = jnp.linalg.solve(0.5 * (M + M.T), jnp.eye(p, dtype=M.dtype))
+    w = L @ (Minv @ (L.T @ e))  # (p, B)
     return -el.A.T @ (D.T @ w) - el.Eta @ rr
 
 

@@ -375,8 +375,17 @@ SHARDED = textwrap.dedent("""
              **{{f"padded_{{k}}": v for k, v in padded.items()}},
              **{{f"chunked_{{k}}": v for k, v in chunked.items()}},
              y32=y32, y32_plain=f(a32[:10], b32[:10]), c32_y=c32["y"], c32_t=c32["t"])
+    # the passes stay sharded: no collective in the compiled solve (a solve with a
+    # batch-sharded right-hand side once made XLA all-gather the references)
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    mesh = Mesh(np.array(jax.local_devices()), ("batch",))
+    put = lambda a: jax.device_put(a, NamedSharding(mesh, PartitionSpec("batch")))
+    hlo = jax.jit(solve_chunk).lower(put(refs), put(x0)).compile().as_text()
+    collectives = sum(hlo.count(op) for op in
+                      ("all-gather", "all-reduce", "all-to-all", "collective-permute"))
     print(json.dumps({{"devices": len(jax.local_devices()), "seen": seen,
-                      "out_devices": len(sharded["x"].sharding.device_set)}}))
+                      "out_devices": len(sharded["x"].sharding.device_set),
+                      "collectives": collectives}}))
 """)
 
 
@@ -402,6 +411,7 @@ def test_sharded_equals_unsharded_on_four_cpu_devices(tmp_path):
     info = json.loads(out.strip().splitlines()[-1])
     assert info["devices"] == 4 and info["out_devices"] == 4
     assert info["seen"] == [4, 4, 4]  # each call's inputs spread over the four devices
+    assert info["collectives"] == 0
     got = np.load(results)
     for case, n in (("sharded", 12), ("padded", 10), ("chunked", 10)):
         for name, want in plain.items():
