@@ -83,7 +83,7 @@ def first_file_timer(folder: Path):
 
     def watch(t0):
         while not stop.is_set():
-            if (folder / "chunks").exists() and any((folder / "chunks").glob("chunk-*")):
+            if any(folder.rglob("chunk_*.npz")):  # published (renamed into place) chunks
                 box["first"] = time.perf_counter() - t0
                 return
             time.sleep(0.005)
