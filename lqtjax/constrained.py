@@ -58,11 +58,19 @@ class Limits(NamedTuple):
     """Box limits ``lower <= Cx x_k + Cu u_k <= upper`` at every step (rows with ``Cu = 0``
     also at ``k = N``). Infinite bounds are allowed (an open side).
 
+    The rows ``Cx, Cu`` are constant; the bounds may vary in time and per path: ``(c,)`` (the
+    same at every step), ``(K, c)`` or ``(..., K, c)`` with ``K = N`` or ``N + 1`` sample
+    bounds (leading axes broadcast against the batch of references). Step ``k < N`` takes
+    bound ``k``; the rows with ``Cu = 0`` at ``k = N`` take the last one (``N`` if given, else
+    ``N - 1``). Time-varying bounds enter only the projection step of the ADMM, so the one
+    Riccati factorisation is still shared; the rows are scaled by their largest finite
+    ``|bound|`` over time and paths (``violation`` is relative to that scale).
+
     Attributes:
         Cx: ``(c, n)``.
         Cu: ``(c, m)``.
-        lower: ``(c,)``.
-        upper: ``(c,)``.
+        lower: ``(c,)``, ``(K, c)`` or ``(..., K, c)``.
+        upper: same shapes as ``lower`` (or broadcastable to them).
     """
 
     Cx: Array
@@ -163,7 +171,11 @@ class ConstrainedSolution(NamedTuple):
 
 class _Rows(NamedTuple):
     """Constraint rows scaled by their bounds: stage ``z_k = Cx x_k + Cu u_k`` and final
-    ``zN = CN x_N - target`` (limits rows with ``Cu = 0``, then terminal rows)."""
+    ``zN = CN x_N - target`` (limits rows with ``Cu = 0``, then terminal rows).
+
+    Outside a path solve the bounds ``lo, hi`` are ``(B, N, c)`` and ``loN, hiN`` ``(B, c_N)``
+    (per path and step, :class:`_Prepared`); inside it (:func:`_path_solve`) one path's
+    ``(N, c)`` and ``(c_N,)``."""
 
     Cx: Array
     Cu: Array
@@ -193,18 +205,33 @@ def status_messages(status: ArrayLike) -> list[str]:
 
 
 def _scales(lo, hi):
+    """``(c,)`` row scales: the largest finite ``|bound|`` of each row over any leading axes."""
     lo, hi = jnp.asarray(lo), jnp.asarray(hi)
     big = jnp.maximum(jnp.where(jnp.isfinite(lo), jnp.abs(lo), 0.0),
                       jnp.where(jnp.isfinite(hi), jnp.abs(hi), 0.0))
+    big = jnp.max(big.reshape(-1, big.shape[-1]), axis=0)
     return jnp.where(big > 0, big, 1.0)
 
 
-def _rows(limits: Limits, terminal: Terminal | None, n: int, dtype) -> _Rows:
-    s = _scales(limits.lower, limits.upper)
+def _stage_final(bound, N: int, batch: tuple, state_rows):
+    """A bound ``(c,)`` / ``(..., K, c)`` as ``(B, N, c)`` stage and ``(B, c_state)`` final."""
+    c = bound.shape[-1]
+    stage = bound if bound.ndim == 1 else bound[..., :N, :]
+    final = bound[..., state_rows] if bound.ndim == 1 else bound[..., -1, state_rows]
+    B = int(np.prod(batch, dtype=int))
+    return (jnp.broadcast_to(stage, (*batch, N, c)).reshape(B, N, c),
+            jnp.broadcast_to(final, (*batch, len(state_rows))).reshape(B, len(state_rows)))
+
+
+def _rows(limits: Limits, terminal: Terminal | None, n: int, dtype, N: int = 1,
+          batch: tuple = ()) -> _Rows:
+    lower, upper = jnp.asarray(limits.lower), jnp.asarray(limits.upper)
+    s = _scales(lower, upper)
     Cx, Cu = limits.Cx / s[:, None], limits.Cu / s[:, None]
-    lo, hi = limits.lower / s, limits.upper / s
     state_rows = np.flatnonzero(~np.any(np.asarray(limits.Cu) != 0, axis=1))
-    CN, loN, hiN = Cx[state_rows], lo[state_rows], hi[state_rows]
+    lo, loN = _stage_final(lower / s, N, batch, state_rows)
+    hi, hiN = _stage_final(upper / s, N, batch, state_rows)
+    CN = Cx[state_rows]
     sN, relN = jnp.ones(len(state_rows)), jnp.ones(len(state_rows))
     termN = jnp.zeros(len(state_rows))
     if terminal is not None:
@@ -214,8 +241,9 @@ def _rows(limits: Limits, terminal: Terminal | None, n: int, dtype) -> _Rows:
         a = jnp.linalg.norm(terminal.C, axis=1) / mean
         a = jnp.where(a > 0, a, 1.0)
         CN = jnp.concatenate([CN, terminal.C / a[:, None]])
-        loN = jnp.concatenate([loN, terminal.lower / a])
-        hiN = jnp.concatenate([hiN, terminal.upper / a])
+        tile = lambda b: jnp.broadcast_to(b / a, (loN.shape[0], a.shape[0]))  # noqa: E731
+        loN = jnp.concatenate([loN, tile(terminal.lower)], axis=1)
+        hiN = jnp.concatenate([hiN, tile(terminal.upper)], axis=1)
         sN = jnp.concatenate([sN, a])
         relN = jnp.concatenate([relN, a / _scales(terminal.lower, terminal.upper)])
         termN = jnp.concatenate([termN, jnp.ones(a.shape)])
@@ -375,8 +403,11 @@ def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
     return prim, dual, status.astype(jnp.int32)
 
 
-def _path_solve(f, rows, W, D, dt, rho, rhoN, s: Settings, r, x0, tgtN, warm: WarmStart):
-    """ADMM for one reference ``r (N+1, p)``; returns ``(_Iterate, violation)``."""
+def _path_solve(f, rows, W, D, dt, rho, rhoN, s: Settings, r, x0, tgtN, warm: WarmStart,
+                bounds):
+    """ADMM for one reference ``r (N+1, p)`` and its bounds ``(lo (N, c), hi, loN (c_N,),
+    hiN)``; returns ``(_Iterate, violation)``."""
+    rows = rows._replace(lo=bounds[0], hi=bounds[1], loN=bounds[2], hiN=bounds[3])
     ref = (-dt * r[:-1] @ (D.T @ W.Q).T, -D.T @ W.S @ r[-1], x0, tgtN)
 
     def outer(c: _Iterate) -> _Iterate:
@@ -426,10 +457,15 @@ def _cold(rows: _Rows, B: int, N: int, dtype) -> WarmStart:
     return WarmStart(z, z, jnp.zeros((B, cN), dtype), jnp.zeros((B, cN), dtype))
 
 
-def _one_dt(system, W, rows, dt, settings, r, x0, tgtN, warm):
+def _bounds(rows: _Rows):
+    return rows.lo, rows.hi, rows.loN, rows.hiN
+
+
+def _one_dt(system, W, rows, dt, settings, r, x0, tgtN, warm, bounds):
     rho, rhoN = _rhos(system, W, rows, dt, settings, r.shape[0] - 1)
     f = _factor(system, W, rows, rho, rhoN, dt, r.shape[0] - 1)
-    return _path_solve(f, rows, W, system.D, dt, rho, rhoN, settings, r, x0, tgtN, warm)
+    return _path_solve(f, rows, W, system.D, dt, rho, rhoN, settings, r, x0, tgtN, warm,
+                       bounds)
 
 
 def _rhos(system, W, rows, dt, settings, N):
@@ -445,9 +481,9 @@ def _rhos(system, W, rows, dt, settings, N):
 def _core(system, W, rows, dt, r, x0, tgtN, warm, settings):
     rho, rhoN = _rhos(system, W, rows, dt, settings, r.shape[1] - 1)
     f = _factor(system, W, rows, rho, rhoN, dt, r.shape[1] - 1)  # shared by the batch
-    run = lambda r, x0, t, w: _path_solve(f, rows, W, system.D, dt, rho, rhoN,  # noqa: E731
-                                          settings, r, x0, t, w)
-    return jax.vmap(run)(r, x0, tgtN, warm)
+    run = lambda r, x0, t, w, b: _path_solve(f, rows, W, system.D, dt, rho,  # noqa: E731
+                                             rhoN, settings, r, x0, t, w, b)
+    return jax.vmap(run)(r, x0, tgtN, warm, _bounds(rows))
 
 
 class _Prepared(NamedTuple):
@@ -478,16 +514,16 @@ def _prepare(system, weights, reference, dt, limits, x0, terminal) -> _Prepared:
     if reference.ndim < 2 or reference.shape[-1] != p or reference.shape[-2] < 2:
         raise ValueError(f"reference must have shape (..., N+1, {p}) with N >= 1 (D is "
                          f"{p}x{n}), got {reference.shape}")
-    _check_limits(limits, n, m)
-    W = as_matrices(weights, p, m, dtype)
     batch = reference.shape[:-2]
+    _check_limits(limits, n, m, reference.shape[-2] - 1, batch)
+    W = as_matrices(weights, p, m, dtype)
     B = int(np.prod(batch, dtype=int))
     r = reference.astype(dtype).reshape((B, *reference.shape[-2:]))
     x0 = jnp.zeros((n,), dtype) if x0 is None else jnp.asarray(x0, dtype)
     if x0.shape[-1:] != (n,):
         raise ValueError(f"x0 must have shape (..., {n}), got {x0.shape}")
     x0 = jnp.broadcast_to(x0, (*batch, n)).reshape(B, n)
-    rows = _rows(limits, terminal, n, dtype)
+    rows = _rows(limits, terminal, n, dtype, r.shape[1] - 1, batch)
     c_lim = rows.CN.shape[0] - (0 if terminal is None else terminal.C.shape[0])
     tgt = jnp.zeros((B, c_lim), dtype)
     if terminal is not None:
@@ -500,19 +536,35 @@ def _prepare(system, weights, reference, dt, limits, x0, terminal) -> _Prepared:
     return _Prepared(system, W, rows, r, x0, tgt, batch, dtype)
 
 
-def _check_limits(limits: Limits, n: int, m: int) -> None:
+def _check_limits(limits: Limits, n: int, m: int, N: int, batch: tuple) -> None:
     Cx, Cu = np.asarray(limits.Cx), np.asarray(limits.Cu)
     lo, hi = np.asarray(limits.lower), np.asarray(limits.upper)
     c = Cx.shape[0] if Cx.ndim == 2 else -1
-    if Cx.shape != (c, n) or Cu.shape != (c, m) or lo.shape != (c,) or hi.shape != (c,):
-        raise ValueError(f"limits must have Cx (c, {n}), Cu (c, {m}), lower (c,), upper (c,); "
-                         f"got {Cx.shape}, {Cu.shape}, {lo.shape}, {hi.shape}")
+    if Cx.shape != (c, n) or Cu.shape != (c, m) or lo.shape[-1:] != (c,) or \
+            hi.shape[-1:] != (c,):
+        raise ValueError(f"limits must have Cx (c, {n}), Cu (c, {m}), lower (c,), upper (c,) "
+                         f"(or (..., N or N+1, c) per step); got {Cx.shape}, {Cu.shape}, "
+                         f"{lo.shape}, {hi.shape}")
     if c < 1:
         raise ValueError("limits must have at least one row, got 0")
-    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)) or np.any(lo > hi):
-        bad = np.flatnonzero(np.isnan(lo) | np.isnan(hi) | (lo > hi))
-        raise ValueError(f"limits need lower <= upper (no NaN); rows {bad.tolist()} have "
-                         f"lower {lo[bad].tolist()}, upper {hi[bad].tolist()}")
+    for name, b in (("lower", lo), ("upper", hi)):
+        if b.ndim == 1:
+            continue
+        try:
+            np.broadcast_shapes(b.shape[:-2], batch)
+            ok = b.shape[-2] in (N, N + 1) and np.broadcast_shapes(b.shape[:-2], batch) == batch
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(f"limits.{name} per step must have shape (..., {N} or {N + 1}, "
+                             f"{c}) (N = {N} steps, batch {batch}), got {b.shape}")
+    lo, hi = np.broadcast_arrays(lo, hi)
+    bad = np.isnan(lo) | np.isnan(hi) | (lo > hi)
+    if np.any(bad):
+        at = np.argwhere(bad)[:5]  # (row,) or (..., step, row) indices
+        where = [int(i[0]) if len(i) == 1 else tuple(int(j) for j in i) for i in at]
+        raise ValueError(f"limits need lower <= upper (no NaN); at {where} (index {bad.shape}) "
+                         f"lower {lo[bad][:5].tolist()}, upper {hi[bad][:5].tolist()}")
 
 
 def solve_constrained(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
@@ -694,9 +746,9 @@ def _deviation_ok(y, r, md):
 
 @jax.jit(static_argnames=("settings", "steps"))
 def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps):
-    def one(r, x0, tgt, w0):
+    def one(r, x0, tgt, w0, b):
         def solve_at(sc, w):
-            out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w)
+            out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w, b)
             ok = _found(out.status, viol)
             return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md)
 
@@ -714,4 +766,4 @@ def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps):
         out, viol, _ = solve_at(s, w)
         return out, viol, s
 
-    return jax.vmap(one)(r, x0, tgtN, warm)
+    return jax.vmap(one)(r, x0, tgtN, warm, _bounds(rows))
