@@ -52,7 +52,8 @@ def _ipm(H, g, G, h, iters=200):
 
 
 def _dense_qp(system, W, r, x0, dt, limits, terminal=None):
-    """The constrained problem written out as a dense QP in u (N m unknowns)."""
+    """The constrained problem written out as a dense QP in u (N m unknowns). The bounds may
+    be per step, ``(N or N+1, c)`` (the rows with Cu = 0 at k = N take the last)."""
     A, B, D = (np.asarray(a) for a in system)
     p, m = D.shape[0], B.shape[1]  # scalar weights (all these tests use)
     Q, P = float(W.Q) * np.eye(p), float(W.P) * np.eye(m)
@@ -79,13 +80,13 @@ def _dense_qp(system, W, r, x0, dt, limits, terminal=None):
         Uk[:, k * m:(k + 1) * m] = np.eye(m)
         rows.append(Cx @ Gm[k] + Cu @ Uk)
         off.append(Cx @ xf[k])
-        los.append(lo)
-        his.append(hi)
+        los.append(lo if lo.ndim == 1 else lo[k])
+        his.append(hi if hi.ndim == 1 else hi[k])
     state = ~np.any(Cu != 0, axis=1)
     rows.append(Cx[state] @ Gm[N])
     off.append(Cx[state] @ xf[N])
-    los.append(lo[state])
-    his.append(hi[state])
+    los.append((lo if lo.ndim == 1 else lo[-1])[state])
+    his.append((hi if hi.ndim == 1 else hi[-1])[state])
     if terminal is not None:
         Ct, tgt, tlo, thi = (np.asarray(a) for a in terminal)
         rows.append(Ct @ Gm[N])
