@@ -65,13 +65,13 @@ def test_torque_bound_holds_by_inverse_dynamics():
                                                 extent=0.8, center=jnp.array([0.3, 1.2]))
     W = lqt.Weights(Q=1e5, P=1.0)
     tp = TL.plan(plant, W, refs, DT, TAU_MAX)
-    assert np.all(tp.status == TL.WITHIN) and np.all(tp.feasible)
-    assert np.all(tp.ratio_unconstrained > 1.3)  # the limits matter on both paths
-    for i in range(2):
+    for i in range(2):  # first the independent check, then the plan's own report
         tau = _inverse_dynamics(tp.x[i, :-1], tp.u[i, :-1])
-        np.testing.assert_allclose(tp.tau[i, :-1], tau, atol=1e-9 * np.abs(tau).max())
         ratio = np.abs(tau) / TAU_MAX
         assert ratio.max() <= 1.0 and ratio.max() > 0.8  # held, and used (inner boxes)
+        np.testing.assert_allclose(tp.tau[i, :-1], tau, atol=1e-9 * np.abs(tau).max())
+    assert np.all(tp.status == TL.WITHIN) and np.all(tp.feasible)
+    assert np.all(tp.ratio_unconstrained > 1.3)  # the limits matter on both paths
     # the plan is the ZOH double integrator, starting at the reference, at rest
     Ad, Bd = (np.asarray(a) for a in lqt.zoh(*lqt.systems.double_integrator(2)[:2], DT))
     x, u = np.asarray(tp.x), np.asarray(tp.u)
