@@ -38,9 +38,9 @@ __version__ = "0.3.0.dev0"
 
 # Submodules that need MuJoCo MJX are imported on first use, so that ``import lqtjax`` (the core)
 # works on a machine without mujoco: ``lqt.mjx_plants``, ``lqt.mjx_control``, ``lqt.mjx_models``,
-# ``lqt.tuning``
+# ``lqt.torque_limits``, ``lqt.tuning``
 # (which needs optax).
-_LAZY = ("mjx_control", "mjx_load", "mjx_models", "mjx_plants", "paper", "tuning")
+_LAZY = ("mjx_control", "mjx_load", "mjx_models", "mjx_plants", "paper", "torque_limits", "tuning")
 
 
 def __getattr__(name):
@@ -87,6 +87,7 @@ __all__ = [
     "status_messages",
     "systems",
     "time_scale",
+    "torque_limits",
     "tuning",
     "waypoints",
     "zoh",
