@@ -98,7 +98,7 @@ def summary(v):
 
 def run_variants(plant, W, ref, args, tau_max):
     out = {}
-    for mbar_name, mbar in (("mass", None), ("identity", jnp.eye(ref.shape[-1]))):
+    for mbar_name, mbar in (("identity", None), ("mass", "mass")):
         for box in ("demand", "uniform"):
             t0 = time.perf_counter()
             tp = TL.plan(plant, W, ref, args.period, tau_max, Mbar=mbar, box=box)

@@ -9,17 +9,19 @@ tuning penalties. Under computed torque (2) the LQT plant is one double integrat
 with ``M`` and ``b`` of the law's (nominal) model, taken from the plant's own ``evaluate`` (so
 exactly the torque a rollout applies). ``|tau_k| <= tau_max`` is a polytope in ``u_k`` that
 moves with the state; :func:`lqtjax.constrained.solve_constrained` needs constant rows, so the
-rows are ``z_k = Mbar u_k`` with one constant matrix ``Mbar`` (default: ``M`` at the mean
-reference configuration of the batch; the identity gives a plain box on ``u``), and the
+rows are ``z_k = Mbar u_k`` with one constant matrix ``Mbar`` (default the identity: a box on
+``u``; ``Mbar="mass"``: ``M`` at the mean reference configuration of the batch), and the
 per-step bounds are an inner box of the polytope in ``z``: with ``E_k = M_k Mbar^-1`` the
 torque is ``E_k (z_k - c_k)``, ``c_k = -Mbar M_k^-1 b_k`` (the zero-torque command), and the box
 ``|z_k - c_k| <= a_k`` holds ``|tau_k| <= tau_max`` when ``|E_k| a_k <= (1 - margin) tau_max``
 (row sums). ``a_k = s_k w_k``, ``s_k`` the largest such factor, ``w_k`` the demand of the current
 plan ``|z_k - c_k|`` (at least ``0.2 tau_max``; ``box="uniform"``: ``w = tau_max``): near ``E_k =
 I`` the box is the whole polytope less the margin; it is never empty (``z = c_k`` coasts at
-zero torque). On the held-out paths of ``experiments/torque_limits.py`` (two-link arm) the
-mass-matrix rows with demand-shaped boxes needed the fewest ADMM iterations and tracked best;
-plain boxes on ``u`` (``Mbar = I``) with uniform widths often stopped at ``max_iter``.
+zero torque). On the held-out paths of ``experiments/torque_limits.py --variants``: demand-
+shaped boxes on ``u`` held the limit on every path of both arms in one outer iteration; the
+mass-matrix rows track a little closer on the 2-link arm but fail to converge on the 3-joint
+arm, whose waist inertia varies 15-fold with the reach (one constant ``Mbar`` fits it badly);
+uniform boxes on ``u`` often stop at ``max_iter``.
 
 :func:`plan` iterates: unconstrained discrete LQT -> ``M_k, b_k`` along the current plan ->
 bounds -> constrained solve (warm-started) -> ``M_k, b_k`` along the new plan, until the
@@ -241,9 +243,21 @@ def _initial_state(r, q0, qd0):
     return jnp.concatenate([q0, qd0], axis=-1)
 
 
-def _default_mbar(plant, r):
-    qm = jnp.mean(r.reshape(-1, r.shape[-1]), axis=0)
-    return mass_and_bias(plant, qm, jnp.zeros_like(qm))[0]
+def _row_matrix(plant, r, Mbar):
+    nv = r.shape[-1]
+    if Mbar is None:
+        return jnp.eye(nv, dtype=r.dtype)
+    if isinstance(Mbar, str):
+        if Mbar != "mass":
+            raise ValueError(f"Mbar must be None, 'mass' or an ({nv}, {nv}) matrix, got {Mbar!r}")
+        qm = jnp.mean(r.reshape(-1, nv), axis=0)
+        return mass_and_bias(plant, qm, jnp.zeros_like(qm))[0]
+    Mbar = jnp.asarray(Mbar, r.dtype)
+    if Mbar.shape != (nv, nv) or not np.all(np.isfinite(np.asarray(Mbar))) or \
+            np.linalg.matrix_rank(np.asarray(Mbar)) < nv:
+        raise ValueError(f"Mbar must be an invertible ({nv}, {nv}) matrix, got shape "
+                         f"{Mbar.shape}")
+    return Mbar
 
 
 class _Outer(NamedTuple):
@@ -258,7 +272,7 @@ class _Outer(NamedTuple):
 def plan(plant: ComputedTorquePlant, weights: Weights, reference: ArrayLike, period: float,
          tau_max: ArrayLike | None = None, q0: ArrayLike | None = None,
          qd0: ArrayLike | None = None, *, margin: float = 0.03, max_outer: int = 6,
-         Mbar: ArrayLike | None = None, box: str = "demand", arrival: float | None = None,
+         Mbar: ArrayLike | str | None = None, box: str = "demand", arrival: float | None = None,
          scale: float = 1.0, settings: C.Settings = SETTINGS) -> TorquePlan:
     """Discrete LQT of joint references under hard torque limits ``|tau_i| <= tau_max_i``.
 
@@ -272,8 +286,8 @@ def plan(plant: ComputedTorquePlant, weights: Weights, reference: ArrayLike, per
         margin: relative margin of the boxes (they hold ``(1 - margin) tau_max`` along the
             linearisation; it absorbs the change of ``M, b`` from one iteration to the next).
         max_outer: most constrained solves per path.
-        Mbar: ``(nv, nv)`` row matrix; default the mass matrix at the mean reference
-            configuration (``jnp.eye(nv)``: boxes on the joint accelerations).
+        Mbar: ``(nv, nv)`` row matrix; default (None) the identity: boxes on the joint
+            accelerations; ``"mass"``: the mass matrix at the mean reference configuration.
         box: ``"demand"``: half-widths shaped by the current plan's ``|Mbar u_k - c_k|`` (at
             least 0.2 ``tau_max``; :func:`torque_box`); ``"uniform"``: ``s_k tau_max``.
         arrival: if given, the plan must end at ``reference[..., -1, :]`` and at rest within
@@ -290,7 +304,7 @@ def plan(plant: ComputedTorquePlant, weights: Weights, reference: ArrayLike, per
     t_max = jnp.asarray(_check(plant, r, tau_max, margin, max_outer, box), dtype)
     nv, dt = plant.model.nv, float(period) * float(scale)
     x0, system = _initial_state(r, q0, qd0), tracking_system(plant)
-    Mbar = _default_mbar(plant, r) if Mbar is None else jnp.asarray(Mbar, dtype)
+    Mbar = _row_matrix(plant, r, Mbar)
     term = None if arrival is None else C.arrival(system, r, arrival)
     ev = partial(_evaluate, plant, Mbar, t_max, jnp.asarray(margin, dtype), box=box)
     sol0 = solve(system, weights, r, dt, x0, method="discrete")

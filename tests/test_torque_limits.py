@@ -47,6 +47,30 @@ def test_time_varying_bounds_equal_dense_qp():
         C.solve_constrained(system, W, ref, dt, tv._replace(upper=tv.upper[:5]))
 
 
+@pytest.mark.parametrize("want", [False, True])
+def test_torque_box_corners_hold_the_limit(want):
+    """Every corner of the box (the extremes of an affine map on it) within (1 - margin) tau_max;
+    the box touches that limit; a box 1 % wider would not hold."""
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(50, 3, 3))
+    M = A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(3)
+    b, tau_max, margin = rng.normal(size=(50, 3)) * 3, np.array([5.0, 2.0, 1.0]), 0.05
+    Mbar = M.mean(0) if want else np.eye(3)
+    demand = rng.normal(size=(50, 3)) * 4 if want else None
+    lo, hi = (np.asarray(a) for a in TL.torque_box(jnp.asarray(M), jnp.asarray(b),
+                                                      jnp.asarray(Mbar), jnp.asarray(tau_max),
+                                                      margin, demand))
+    corners = np.array(np.meshgrid(*[[0, 1]] * 3)).reshape(3, -1).T  # (8, 3)
+    for grow, holds in ((1.0, True), (1.01, False)):
+        c, h = (lo + hi) / 2, grow * (hi - lo) / 2
+        z = c[:, None] + (2 * corners[None] - 1) * h[:, None]  # (50, 8, 3) = Mbar u
+        u = np.linalg.solve(Mbar, np.swapaxes(z, 1, 2))  # (50, 3, 8)
+        r = np.abs(np.swapaxes(M @ u, 1, 2) + b[:, None]) / tau_max
+        worst = r.max(axis=(1, 2))
+        assert np.all(worst <= (1 - margin) * (1 + 1e-12)) == holds
+    np.testing.assert_allclose(worst / 1.01, 1 - margin, rtol=1e-9)  # each box touches
+
+
 def _inverse_dynamics(x, u):
     """MuJoCo's (C) ``qfrc_inverse`` along states ``x (K, 4)`` and accelerations ``u (K, 2)``."""
     m = lqt.mjx_load.load_model("two_link")
