@@ -17,11 +17,12 @@ torque is ``E_k (z_k - c_k)``, ``c_k = -Mbar M_k^-1 b_k`` (the zero-torque comma
 (row sums). ``a_k = s_k w_k``, ``s_k`` the largest such factor, ``w_k`` the demand of the current
 plan ``|z_k - c_k|`` (at least ``0.2 tau_max``; ``box="uniform"``: ``w = tau_max``): near ``E_k =
 I`` the box is the whole polytope less the margin; it is never empty (``z = c_k`` coasts at
-zero torque). On the held-out paths of ``experiments/torque_limits.py --variants``: demand-
-shaped boxes on ``u`` held the limit on every path of both arms in one outer iteration; the
-mass-matrix rows track a little closer on the 2-link arm but fail to converge on the 3-joint
-arm, whose waist inertia varies 15-fold with the reach (one constant ``Mbar`` fits it badly);
-uniform boxes on ``u`` often stop at ``max_iter``.
+zero torque). On the held-out paths of ``experiments/torque_limits.py --variants``, demand-
+shaped boxes on ``u`` held the limit on every path of both arms (2-link, 3-joint with
+gravity) in one outer iteration. The mass-matrix rows track closer but leave 2 of 8 paths of
+the 3-joint arm over the limit: its waist inertia varies 15-fold with the reach, and one
+constant ``Mbar`` fits it badly. Uniform boxes on ``u`` left 3 of 16 paths of the 2-link arm
+at ``max_iter``.
 
 :func:`plan` iterates: unconstrained discrete LQT -> ``M_k, b_k`` along the current plan ->
 bounds -> constrained solve (warm-started) -> ``M_k, b_k`` along the new plan, until the
@@ -82,8 +83,7 @@ class TorquePlan(NamedTuple):
         status: ``(...,)`` ``WITHIN``, ``NOT_CONVERGED`` or ``TIMING``.
         outer: ``(...,)`` outer iterations (constrained solves) the path needed (0: the
             unconstrained LQT was within the limits).
-        admm_iterations: ``(...,)`` ADMM iterations of the accepted solve, summed over the
-            outer iterations.
+        admm_iterations: ``(...,)`` ADMM iterations, summed over the path's constrained solves.
         lower, upper: ``(..., N, nv)`` the final bounds on ``z_k = Mbar u_k``.
         Mbar: ``(nv, nv)`` the constant row matrix.
         gains: ``(N+1, nv, 2 nv)`` feedback gains ``G_k`` of the unconstrained discrete LQT
@@ -121,6 +121,7 @@ def mass_and_bias(plant: ComputedTorquePlant, q: Array, qd: Array) -> tuple[Arra
     a trajectory or a batch.
     """
     nv = plant.model.nv
+    q, qd = jnp.asarray(q), jnp.asarray(qd)
     state = PlantState(q, qd, jnp.zeros((0,), q.dtype))
     gain = jnp.zeros((nv, 2 * nv), q.dtype)
 
