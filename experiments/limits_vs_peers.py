@@ -10,8 +10,9 @@ per-axis |v|, |a|, |j| for every method:
 - lqtjax: the constrained discrete LQT (:mod:`lqtjax.constrained`) of a triple integrator per
   axis (u = jerk) tracking the polyline at path speed ``vmax``, with
   :func:`lqtjax.constrained.time_scale` choosing per path the smallest slow-down under which the
-  limits hold, the path ends at rest on the last waypoint, and the time-aligned tracking error
-  stays below ``--max-deviation``; at B = 1 (one path per call) and at B = ``--batch`` (one
+  limits hold, the path ends at rest on the last waypoint, and the distance to the polyline
+  (``--deviation path``, default; ``time``: the time-aligned tracking error) stays below
+  ``--max-deviation``; at B = 1 (one path per call) and at B = ``--batch`` (one
   call for the whole batch).
 
 Measured per path, from the sampled trajectories: duration (time to stay within 1e-3 of the
@@ -138,11 +139,11 @@ def lqtjax_problem(wps, lim, dt):
     return system, limits, refs, lqt.rest_state(system, refs[:, 0])
 
 
-def run_lqtjax(system, limits, refs, x0, dt, max_dev, steps):
+def run_lqtjax(system, limits, refs, x0, dt, max_dev, steps, deviation):
     W = lqt.Weights(Q=1e4, P=1e-2)
     t0 = time.perf_counter()
     sol = C.time_scale(system, W, refs, dt, limits, x0, max_deviation=max_dev, steps=steps,
-                       settings=SETTINGS)
+                       deviation=deviation, settings=SETTINGS)
     jax.block_until_ready(sol.x)
     return sol, time.perf_counter() - t0
 
@@ -187,7 +188,7 @@ def run_case(name, spec, args):
         out[peer] = summarise(rows, float(np.mean(comp)))
     system, limits, refs, x0 = lqtjax_problem(wps, lim, args.dt)
     run = lambda r, x: run_lqtjax(system, limits, r, x, args.dt, args.max_deviation,  # noqa: E731
-                                  args.steps)
+                                  args.steps, args.deviation)
     _, compile_s = run(refs[:1], x0[:1])  # compile the B = 1 shapes
     rows, times = [], []
     for i in range(args.paths):
@@ -273,6 +274,8 @@ def main(argv=None):
     ap.add_argument("--dt", type=float, default=0.02)
     ap.add_argument("--max-deviation", type=float, default=0.05)
     ap.add_argument("--steps", type=int, default=4, help="bisection steps of time_scale")
+    ap.add_argument("--deviation", default="path", choices=("path", "time"),
+                    help="time_scale's deviation test: distance to the polyline or time-aligned")
     ap.add_argument("--cases", default="2d,6joint")
     args = ap.parse_args(argv)
     results, curves, first = {}, {}, {}

@@ -698,7 +698,8 @@ def arrival(system: LinearSystem, reference: ArrayLike, tol=1e-3, order: int | N
 
 def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
                limits: Limits, x0: ArrayLike | None = None, *, tol=1e-3,
-               max_deviation: float | None = None, s_max: float = 8.0, steps: int = 10,
+               max_deviation: float | None = None, deviation: str = "time",
+               s_max: float = 8.0, steps: int = 10,
                settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
     """Slow each path down by the smallest factor ``s >= 1`` that makes its timing feasible.
 
@@ -707,8 +708,12 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     constrained solve with the terminal rows of :func:`arrival` (at the last sample and at rest
     within ``tol`` at ``t_N``) finds an iterate that holds every bound to
     ``FEASIBLE_VIOLATION`` (converged, or stopped at ``max_iter``: ``status`` tells) and, if
-    ``max_deviation`` is given, the time-aligned tracking error ``max_k |y_k - r_k|`` is at most
-    ``max_deviation``. ``s`` is found per path by bisection on ``log s`` in ``[1, s_max]``
+    ``max_deviation`` is given, the deviation is at most ``max_deviation``: with
+    ``deviation="time"`` the time-aligned tracking error ``max_k |y_k - r_k|``, with
+    ``deviation="path"`` the geometric one, ``max_k`` of the distance from ``y_k`` to the
+    polyline through the samples ``r_0..r_N`` (a trajectory may lag its timing and still keep
+    to the path: shorter factors for the same deviation; ``O(N^2 p)`` work per probe).
+    ``s`` is found per path by bisection on ``log s`` in ``[1, s_max]``
     (``steps`` halvings, warm-started from the last feasible solve), so it is within a factor
     ``s_max**(2**-steps)`` above the smallest feasible factor if feasibility is monotone in
     ``s``. Paths infeasible even at ``s_max`` come back with ``scale = s_max`` and
@@ -721,6 +726,9 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
         raise ValueError(f"s_max must be >= 1, got {s_max!r}")
     if not isinstance(steps, int) or steps < 0:
         raise ValueError(f"steps must be a non-negative int, got {steps!r}")
+    if deviation not in ("time", "path"):
+        raise ValueError(f"deviation must be 'time' or 'path', got {deviation!r}")
+    geometric = deviation == "path"
     term = arrival(system, reference, tol)
     pr = _prepare(system, weights, reference, dt, limits, x0, term)
     B, N = pr.r.shape[0], pr.r.shape[1] - 1
@@ -729,9 +737,10 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
         out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
                                pr.tgtN, _cold(pr.rows, B, N, pr.dtype),
                                jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
-                               settings, steps)
+                               settings, steps, geometric)
     sol = _solution(out, viol, pr.system.D, pr.batch, s)
-    ok = _found(sol.status, sol.violation) & _deviation_ok(sol.y, pr.r.reshape(sol.y.shape), md)
+    ok = _found(sol.status, sol.violation) & _deviation_ok(
+        sol.y, pr.r.reshape(sol.y.shape), md, geometric)
     return sol._replace(feasible=ok)
 
 
@@ -740,17 +749,38 @@ def _found(status, viol):
     return ((status == SOLVED) | (status == MAX_ITER)) & (viol <= FEASIBLE_VIOLATION)
 
 
-def _deviation_ok(y, r, md):
+def path_deviation(y: ArrayLike, r: ArrayLike) -> Array:
+    """``max_k`` of the distance from ``y_k`` to the polyline through ``r_0..r_N``: ``(...,)``.
+
+    Args:
+        y: ``(..., K, p)`` points.
+        r: ``(..., N+1, p)`` the polyline's vertices (``N >= 1``).
+    """
+    y, r = jnp.asarray(y), jnp.asarray(r)
+    a, d = r[..., :-1, :], r[..., 1:, :] - r[..., :-1, :]  # (..., N, p)
+    dd = jnp.sum(d * d, axis=-1)
+
+    def at(yk):  # (..., p) -> (...,)
+        w = yk[..., None, :] - a
+        t = jnp.clip(jnp.sum(w * d, axis=-1) / jnp.where(dd > 0, dd, 1.0), 0.0, 1.0)
+        return jnp.min(jnp.sqrt(jnp.sum((w - t[..., None] * d) ** 2, axis=-1)), axis=-1)
+
+    return jnp.max(lax.map(at, jnp.moveaxis(y, -2, 0)), axis=0)
+
+
+def _deviation_ok(y, r, md, geometric=False):
+    if geometric:
+        return path_deviation(y, r) <= md
     return jnp.max(jnp.linalg.norm(y - r, axis=-1), axis=-1) <= md
 
 
-@jax.jit(static_argnames=("settings", "steps"))
-def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps):
+@jax.jit(static_argnames=("settings", "steps", "geometric"))
+def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps, geometric):
     def one(r, x0, tgt, w0, b):
         def solve_at(sc, w):
             out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w, b)
             ok = _found(out.status, viol)
-            return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md)
+            return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md, geometric)
 
         _, _, ok1 = solve_at(jnp.ones_like(dt), w0)
 

@@ -245,3 +245,38 @@ def test_bad_input():
         C.solve_constrained(system, W, ref, dt, (1, 2))
     with pytest.raises(ValueError, match="dt must be"):
         C.solve_constrained(system, W, ref, -0.1, limits)
+
+
+def test_path_deviation_equals_dense_sampling_of_the_polyline():
+    """C.path_deviation against the distance to 20,000 points per segment (numpy)."""
+    rng = np.random.default_rng(3)
+    r = np.cumsum(rng.standard_normal((2, 6, 3)), axis=1)
+    r[0, 3] = r[0, 2]  # a zero-length segment
+    y = r[:, rng.integers(0, 6, 9)] + 0.3 * rng.standard_normal((2, 9, 3))
+    s = np.linspace(0.0, 1.0, 20_001)[:, None]
+    want = []
+    for b in range(2):
+        pts = np.concatenate([r[b, j] + s * (r[b, j + 1] - r[b, j]) for j in range(5)])
+        want.append(max(np.linalg.norm(pts - yk, axis=1).min() for yk in y[b]))
+    got = np.asarray(C.path_deviation(y, r))
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-8 + 1e-4 * np.max(want))
+    with pytest.raises(ValueError, match="deviation"):
+        C.time_scale(_triple_integrator(1), lqt.Weights(Q=1.0, P=1.0), r[:1, :, :1], 0.1,
+                     C.derivative_limits(_triple_integrator(1), vmax=1.0), deviation="space")
+
+
+@full
+def test_time_scale_geometric_deviation_is_never_slower():
+    """The path deviation is at most the time-aligned one (r_k lies on the polyline), so the
+    smallest feasible factor under it is no larger, and the result keeps to the path."""
+    system = _triple_integrator(2)
+    dt, N = 0.04, 80
+    wp = jnp.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+    refs = lqt.references.waypoint_path(wp, 1.0, dt, N)[None]
+    limits = C.derivative_limits(system, vmax=1.0, amax=3.0, jmax=30.0)
+    W, x0 = lqt.Weights(Q=1e3, P=1e-3), lqt.rest_state(system, refs[:, 0])
+    by_time = C.time_scale(system, W, refs, dt, limits, x0, max_deviation=0.05, steps=6)
+    by_path = C.time_scale(system, W, refs, dt, limits, x0, max_deviation=0.05, steps=6,
+                           deviation="path")
+    assert bool(by_path.feasible[0]) and float(by_path.scale[0]) <= float(by_time.scale[0])
+    assert float(C.path_deviation(by_path.y, refs)[0]) <= 0.05
