@@ -233,17 +233,14 @@ def metrics(pr):
     return {"rho_dt": rho * pr["dt"], "rho_f_dt": rho_f * pr["dt"]}
 
 
-def cost_condition(pr, method, ref) -> float:
+def cost_condition(pr, method, ref, b: int) -> float:
     """``max(1, (sum_k |dJ/dx_k| |x|_max + |dJ/du_k| |u|_max) / |J|)`` at the oracle's answer.
 
     The relative change of J when x and u move by a relative 1 (in max norm): the cost of a
     huge terminal weight is a difference of huge terms (a draw with S = 1e13: J = 87 with
-    |D'S e_N| |x_N| = 1e4), so its relative error is that of x times this."""
+    |D'S e_N| |x_N| = 1e14), so its relative error is that of x times this."""
     D, Q, P, S, dt = pr["D"], pr["Q"], pr["P"], pr["S"], pr["dt"]
-    r = pr["r"][0] if ref.x.shape[0] == pr["r"].shape[1] else None
-    if r is None:
-        return 1.0
-    e = r - ref.x @ D.T
+    e = pr["r"][b] - ref.x @ D.T
     w = np.full(e.shape[0], dt)
     if method == "continuous":  # trapezoid weights of the oracle's quadrature, roughly
         w[0] = w[-1] = dt / 2
@@ -323,7 +320,7 @@ def classify(pr, method, horizon):
         are_err = O.rel_err(np.asarray(sol.R[0]), X, 1e-10)
         ec = max(ec, are_err)
     # the cost is computed from x and u: its error is theirs times its condition number
-    kappa = max(cost_condition(pr, method, ref) for ref in refs)
+    kappa = max(cost_condition(pr, method, ref, b) for b, ref in enumerate(refs))
     ec_run, ec = ec, max(ec / kappa, are_err)
     rec.update(err_u=eu, err_x=ex, err_cost=ec, err_cost_raw=ec_run, cost_cond=kappa)
     tol = tolerance(method, rec)
