@@ -1,38 +1,5 @@
-"""Hard limits: constrained LQT for the discrete (zero-order-hold) method, solved by ADMM.
-
-The problem is the exact ZOH tracking problem of ``method="discrete"`` (:class:`lqtjax.schemes.
-Discrete`) with box limits on linear functions of the state and the input:
-
-    min  1/2 e_N' S e_N + dt/2 sum_{k<N} (e_k' Q e_k + u_k' P u_k),   e_k = r_k - D x_k
-    s.t. x_{k+1} = Ad x_k + Bd u_k,  x_0 given,
-         lower <= Cx x_k + Cu u_k <= upper         (k = 0..N-1, the stage limits),
-         lower <= Cx x_N <= upper                  (k = N, the rows of the limits with Cu = 0),
-         t_lower <= Ct x_N - target <= t_upper     (optional terminal rows, per path).
-
-It is a convex QP. It is solved by the OSQP splitting (Stellato et al., Math. Prog. Comp. 2020)
-``z = C w``, ``z`` in the box, with the dynamics kept exact inside the ``w`` step: each
-iteration is an LQ tracking solve whose quadratic part (the state weight ``dt D'QD + ρ Cx'Cx``,
-cross term ``ρ Cx'Cu``, input weight ``dt P + ρ Cu'Cu``) never changes, so one Riccati
-factorisation (a reverse ``lax.scan``) serves every iteration and every path; only the linear
-terms (from the reference and from ``z - y/ρ``) change, and each iteration is one reverse and
-one forward ``lax.scan`` of matrix-vector products. The loop is a ``lax.while_loop`` stopped on
-the OSQP primal and dual residuals (checked every ``check_every`` iterations), batched over
-references with ``vmap`` (each path keeps its own iteration count and status), warm-startable
-from a previous ``(z, y)``. The limit rows are scaled by their bounds, so the residuals and
-``violation`` are relative to the bounds.
-
-The ``w`` returned (``x``, ``u``) satisfies the dynamics exactly; the bounds hold to the primal
-residual. ``feasible`` is True where the iteration converged and no bound is violated by more
-than ``FEASIBLE_VIOLATION`` (relative). A path whose QP has no solution (only possible with
-terminal rows, or an ``x0`` outside the limits) is detected by the OSQP primal infeasibility
-certificate (``status == PRIMAL_INFEASIBLE``).
-
-Gradients: the ``while_loop`` solve is not reverse-differentiable. ``Settings(unrolled=True)``
-runs the same iteration as a ``lax.scan`` of ``max_iter`` iterations (frozen per path once
-converged), differentiable in forward and reverse mode by unrolling: the gradient is that of the
-computed iterate, which tends to the derivative of the QP solution as the iterate converges
-(tested against finite differences of the converged solution).
-"""
+"""The ADMM solve of the constrained LQT: scaled rows, one shared Riccati factorisation, the
+OSQP iteration per path, batched (see the package docstring)."""
 
 from __future__ import annotations
 
@@ -44,129 +11,22 @@ import numpy as np
 from jax import Array, lax
 from jax.typing import ArrayLike
 
+from lqtjax.constrained.problem import (
+    DEFAULT_SETTINGS,
+    FEASIBLE_VIOLATION,
+    MAX_ITER,
+    NON_FINITE,
+    PRIMAL_INFEASIBLE,
+    SOLVED,
+    ConstrainedSolution,
+    Limits,
+    Settings,
+    Terminal,
+    WarmStart,
+)
 from lqtjax.discretize import zoh
 from lqtjax.systems import LinearSystem
 from lqtjax.weights import Weights, as_matrices
-
-SOLVED, MAX_ITER, PRIMAL_INFEASIBLE, NON_FINITE = 0, 1, 2, 3
-STATUS_NAMES = {SOLVED: "solved", MAX_ITER: "max_iter reached", PRIMAL_INFEASIBLE:
-                "primal infeasible (certificate)", NON_FINITE: "non-finite iterate"}
-FEASIBLE_VIOLATION = 1e-3  # relative bound violation under which a path is called feasible
-
-
-class Limits(NamedTuple):
-    """Box limits ``lower <= Cx x_k + Cu u_k <= upper`` at every step (rows with ``Cu = 0``
-    also at ``k = N``). Infinite bounds are allowed (an open side).
-
-    The rows ``Cx, Cu`` are constant; the bounds may vary in time and per path: ``(c,)`` (the
-    same at every step), ``(K, c)`` or ``(..., K, c)`` with ``K = N`` or ``N + 1`` sample
-    bounds (leading axes broadcast against the batch of references). Step ``k < N`` takes
-    bound ``k``; the rows with ``Cu = 0`` at ``k = N`` take the last one (``N`` if given, else
-    ``N - 1``). Time-varying bounds enter only the projection step of the ADMM, so the one
-    Riccati factorisation is still shared; the rows are scaled by their largest finite
-    ``|bound|`` over time and paths (``violation`` is relative to that scale).
-
-    Attributes:
-        Cx: ``(c, n)``.
-        Cu: ``(c, m)``.
-        lower: ``(c,)``, ``(K, c)`` or ``(..., K, c)``.
-        upper: same shapes as ``lower`` (or broadcastable to them).
-    """
-
-    Cx: Array
-    Cu: Array
-    lower: Array
-    upper: Array
-
-
-class Terminal(NamedTuple):
-    """Terminal rows ``lower <= C x_N - target <= upper``.
-
-    Attributes:
-        C: ``(t, n)``.
-        target: ``(..., t)`` per path (broadcast against the batch of references).
-        lower: ``(t,)``.
-        upper: ``(t,)``.
-    """
-
-    C: Array
-    target: Array
-    lower: Array
-    upper: Array
-
-
-class Settings(NamedTuple):
-    """ADMM settings (static: a change compiles anew).
-
-    Attributes:
-        rho: ADMM step, relative: row i gets ``rho / (a_i' H^-1 a_i)``
-            (:func:`row_curvatures`); fixed, so the factorisation is shared.
-        rho_terminal: factor on ρ for the terminal rows.
-        alpha: over-relaxation in (0, 2).
-        eps_abs, eps_rel: OSQP stopping tolerances: primal in bound-scaled units (bounds are
-            ±1); dual relative to the largest term of the reduced gradient (both add).
-        eps_pinf: tolerance of the primal infeasibility certificate.
-        max_iter: iteration limit.
-        check_every: iterations between residual checks.
-        unrolled: ``lax.scan`` of ``max_iter`` iterations (differentiable) instead of a
-            ``lax.while_loop``.
-    """
-
-    rho: float = 10.0
-    rho_terminal: float = 30.0
-    alpha: float = 1.6
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
-    eps_pinf: float = 1e-5
-    max_iter: int = 10000
-    check_every: int = 10
-    unrolled: bool = False
-
-
-DEFAULT_SETTINGS = Settings()
-
-
-class WarmStart(NamedTuple):
-    """ADMM splitting variables; pass ``sol.warm`` back to warm-start a nearby problem.
-
-    Attributes:
-        z: ``(..., N, c)`` stage rows (scaled). y: ``(..., N, c)`` their multipliers (scaled).
-        zN: ``(..., c_N)`` final rows. yN: ``(..., c_N)``.
-    """
-
-    z: Array
-    y: Array
-    zN: Array
-    yN: Array
-
-
-class ConstrainedSolution(NamedTuple):
-    """Result of :func:`solve_constrained` (leading ``...`` = the batch of references).
-
-    Attributes:
-        x: ``(..., N+1, n)`` states. u: ``(..., N+1, m)`` controls, ``u_N = u_{N-1}``.
-        y: ``(..., N+1, p)`` outputs ``D x``.
-        iterations: ``(...,)`` ADMM iterations run.
-        primal_residual, dual_residual: ``(...,)`` OSQP residuals at the end (scaled units).
-        violation: ``(...,)`` largest bound violation, relative to the bound.
-        feasible: ``(...,)`` bool: converged and ``violation <= FEASIBLE_VIOLATION``.
-        status: ``(...,)`` int: ``SOLVED``, ``MAX_ITER``, ``PRIMAL_INFEASIBLE``, ``NON_FINITE``.
-        warm: ``WarmStart`` for the next solve.
-        scale: ``(...,)`` time-scaling factor applied (1 unless from :func:`time_scale`); the
-            samples are ``scale * dt`` apart.
-    """
-
-    x: Array
-    u: Array
-    y: Array
-    iterations: Array
-    primal_residual: Array
-    dual_residual: Array
-    violation: Array
-    feasible: Array
-    status: Array
-    warm: WarmStart
-    scale: Array
 
 
 class _Rows(NamedTuple):
@@ -197,11 +57,6 @@ class _Factor(NamedTuple):
     K: Array  # (N, m, n) u_k = K_k x_k + k_k
     Hinv: Array  # (N, m, m) (Ru + Bd' P_{k+1} Bd)^-1
     Acl: Array  # (N, n, n) Ad + Bd K_k
-
-
-def status_messages(status: ArrayLike) -> list[str]:
-    """Readable names of the distinct status codes present in ``status``."""
-    return [STATUS_NAMES[int(s)] for s in np.unique(np.asarray(status))]
 
 
 def _scales(lo, hi):
@@ -612,188 +467,3 @@ def _warm(warm: WarmStart, pr: _Prepared) -> WarmStart:
                              f"{B} paths, got shape {a.shape}")
         out.append(a.reshape(shape))
     return WarmStart(*out)
-
-
-def _per_output(name, value, p, dtype):
-    v = np.broadcast_to(np.asarray(value, dtype=float), (p,)) if np.ndim(value) <= 1 else None
-    if v is None or np.any(~(v > 0)):
-        raise ValueError(f"{name} must be positive, a scalar or ({p},) per output; got {value!r}")
-    return jnp.asarray(v, dtype)
-
-
-def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
-                      umax=None) -> Limits:
-    """Symmetric limits on the output's 1st/2nd/3rd time derivatives and on u, per axis.
-
-    The i-th derivative of ``y = D x`` is ``D A^i x + D A^{i-1} B u`` when the Markov parameters
-    ``D A^j B`` vanish for ``j < i - 1`` (a chain of integrators: velocity and acceleration for
-    the double integrator, where acceleration is u; also jerk for a triple integrator).
-
-    Args:
-        system: the plant.
-        vmax, amax, jmax: ``()`` or ``(p,)`` positive bounds on ``|y'|``, ``|y''|``, ``|y'''|``.
-        umax: ``()`` or ``(m,)`` positive bound on ``|u|``.
-
-    Returns:
-        :class:`Limits` with one row per bounded axis.
-
-    Raises:
-        ValueError: a derivative that depends on derivatives of u (relative degree too low:
-            e.g. jerk of the double integrator), or a non-positive bound.
-    """
-    A, B, D = (np.asarray(a, dtype=float) for a in system)
-    n, m, p = A.shape[0], B.shape[1], D.shape[0]
-    dtype = jnp.result_type(*system, float)
-    rows_x, rows_u, bounds = [], [], []
-    for i, (name, bound) in enumerate((("vmax", vmax), ("amax", amax), ("jmax", jmax)), 1):
-        if bound is None:
-            continue
-        b = _per_output(name, bound, p, dtype)
-        for j in range(i - 1):
-            markov = D @ np.linalg.matrix_power(A, j) @ B
-            if np.any(np.abs(markov) > 1e-12 * max(1.0, np.abs(markov).max())):
-                raise ValueError(f"{name}: derivative {i} of the output depends on derivative "
-                                 f"{i - 1 - j} of u (D A^{j} B != 0); use a plant with more "
-                                 f"integrators (state {n}, input {m})")
-        rows_x.append(D @ np.linalg.matrix_power(A, i))
-        rows_u.append(D @ np.linalg.matrix_power(A, i - 1) @ B)
-        bounds.append(b)
-    if umax is not None:
-        rows_x.append(np.zeros((m, n)))
-        rows_u.append(np.eye(m))
-        bounds.append(_per_output("umax", umax, m, dtype))
-    if not bounds:
-        raise ValueError("derivative_limits needs at least one of vmax, amax, jmax, umax")
-    b = jnp.concatenate(bounds)
-    return Limits(jnp.asarray(np.concatenate(rows_x), dtype),
-                  jnp.asarray(np.concatenate(rows_u), dtype), -b, b)
-
-
-def arrival(system: LinearSystem, reference: ArrayLike, tol=1e-3, order: int | None = None
-            ) -> Terminal:
-    """Terminal rows "at ``r_N`` and at rest": ``|D A^i x_N - [r_N if i = 0 else 0]| <= tol``.
-
-    Args:
-        system: the plant.
-        reference: ``(..., N+1, p)``; its last sample is the target.
-        tol: ``()`` or ``(order + 1,)`` tolerance per derivative (position, velocity, ...).
-        order: derivatives held at zero; default ``n // p - 1`` (a chain of integrators).
-
-    Returns:
-        :class:`Terminal` with ``(order + 1) p`` rows.
-    """
-    A, D = np.asarray(system.A, dtype=float), np.asarray(system.D, dtype=float)
-    p, n = D.shape
-    order = n // p - 1 if order is None else order
-    dtype = jnp.result_type(*system, float)
-    tol = np.broadcast_to(np.asarray(tol, dtype=float), (order + 1,))
-    if np.any(~(tol > 0)):
-        raise ValueError(f"tol must be positive, got {tol.tolist()}")
-    C = np.concatenate([D @ np.linalg.matrix_power(A, i) for i in range(order + 1)])
-    rN = jnp.asarray(reference, dtype)[..., -1, :]
-    target = jnp.concatenate([rN] + [jnp.zeros_like(rN)] * order, axis=-1)
-    t = jnp.asarray(np.repeat(tol, p), dtype)
-    return Terminal(jnp.asarray(C, dtype), target, -t, t)
-
-
-def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
-               limits: Limits, x0: ArrayLike | None = None, *, tol=1e-3,
-               max_deviation: float | None = None, deviation: str = "time",
-               s_max: float = 8.0, steps: int = 10,
-               settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
-    """Slow each path down by the smallest factor ``s >= 1`` that makes its timing feasible.
-
-    The reference keeps its samples and its period becomes ``s dt`` (the path stretched in time
-    by ``s``; resample the result at ``dt`` if needed). A timing is feasible when the
-    constrained solve with the terminal rows of :func:`arrival` (at the last sample and at rest
-    within ``tol`` at ``t_N``) finds an iterate that holds every bound to
-    ``FEASIBLE_VIOLATION`` (converged, or stopped at ``max_iter``: ``status`` tells) and, if
-    ``max_deviation`` is given, the deviation is at most ``max_deviation``: with
-    ``deviation="time"`` the time-aligned tracking error ``max_k |y_k - r_k|``, with
-    ``deviation="path"`` the geometric one, ``max_k`` of the distance from ``y_k`` to the
-    polyline through the samples ``r_0..r_N`` (a trajectory may lag its timing and still keep
-    to the path: shorter factors for the same deviation; ``O(N^2 p)`` work per probe).
-    ``s`` is found per path by bisection on ``log s`` in ``[1, s_max]``
-    (``steps`` halvings, warm-started from the last feasible solve), so it is within a factor
-    ``s_max**(2**-steps)`` above the smallest feasible factor if feasibility is monotone in
-    ``s``. Paths infeasible even at ``s_max`` come back with ``scale = s_max`` and
-    ``feasible = False``.
-
-    Returns:
-        :class:`ConstrainedSolution` at the chosen factor (``scale``, per path).
-    """
-    if not s_max >= 1:
-        raise ValueError(f"s_max must be >= 1, got {s_max!r}")
-    if not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"steps must be a non-negative int, got {steps!r}")
-    if deviation not in ("time", "path"):
-        raise ValueError(f"deviation must be 'time' or 'path', got {deviation!r}")
-    geometric = deviation == "path"
-    term = arrival(system, reference, tol)
-    pr = _prepare(system, weights, reference, dt, limits, x0, term)
-    B, N = pr.r.shape[0], pr.r.shape[1] - 1
-    md = jnp.inf if max_deviation is None else max_deviation
-    with jax.default_matmul_precision("highest"):
-        out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
-                               pr.tgtN, _cold(pr.rows, B, N, pr.dtype),
-                               jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
-                               settings, steps, geometric)
-    sol = _solution(out, viol, pr.system.D, pr.batch, s)
-    ok = _found(sol.status, sol.violation) & _deviation_ok(
-        sol.y, pr.r.reshape(sol.y.shape), md, geometric)
-    return sol._replace(feasible=ok)
-
-
-def _found(status, viol):
-    """A feasible iterate was found: within the bounds, converged or stopped at max_iter."""
-    return ((status == SOLVED) | (status == MAX_ITER)) & (viol <= FEASIBLE_VIOLATION)
-
-
-def path_deviation(y: ArrayLike, r: ArrayLike) -> Array:
-    """``max_k`` of the distance from ``y_k`` to the polyline through ``r_0..r_N``: ``(...,)``.
-
-    Args:
-        y: ``(..., K, p)`` points.
-        r: ``(..., N+1, p)`` the polyline's vertices (``N >= 1``).
-    """
-    y, r = jnp.asarray(y), jnp.asarray(r)
-    a, d = r[..., :-1, :], r[..., 1:, :] - r[..., :-1, :]  # (..., N, p)
-    dd = jnp.sum(d * d, axis=-1)
-
-    def at(yk):  # (..., p) -> (...,)
-        w = yk[..., None, :] - a
-        t = jnp.clip(jnp.sum(w * d, axis=-1) / jnp.where(dd > 0, dd, 1.0), 0.0, 1.0)
-        return jnp.min(jnp.sqrt(jnp.sum((w - t[..., None] * d) ** 2, axis=-1)), axis=-1)
-
-    return jnp.max(lax.map(at, jnp.moveaxis(y, -2, 0)), axis=0)
-
-
-def _deviation_ok(y, r, md, geometric=False):
-    if geometric:
-        return path_deviation(y, r) <= md
-    return jnp.max(jnp.linalg.norm(y - r, axis=-1), axis=-1) <= md
-
-
-@jax.jit(static_argnames=("settings", "steps", "geometric"))
-def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps, geometric):
-    def one(r, x0, tgt, w0, b):
-        def solve_at(sc, w):
-            out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w, b)
-            ok = _found(out.status, viol)
-            return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md, geometric)
-
-        _, _, ok1 = solve_at(jnp.ones_like(dt), w0)
-
-        def bisect(_, c):
-            lo, hi, w = c
-            mid = jnp.sqrt(lo * hi)
-            out, _, ok = solve_at(mid, w)
-            w = jax.tree.map(lambda a, b: jnp.where(ok, a, b), out.warm, w)
-            return jnp.where(ok, lo, mid), jnp.where(ok, mid, hi), w
-
-        _, hi, w = lax.fori_loop(0, steps, bisect, (jnp.ones_like(dt), s_max, w0))
-        s = jnp.where(ok1, 1.0, hi)
-        out, viol, _ = solve_at(s, w)
-        return out, viol, s
-
-    return jax.vmap(one)(r, x0, tgtN, warm, _bounds(rows))

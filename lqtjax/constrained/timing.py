@@ -1,0 +1,125 @@
+"""Time scaling: the smallest slow-down per path under which the limits hold."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax import Array, lax
+from jax.typing import ArrayLike
+
+from lqtjax.constrained.admm import _bounds, _cold, _one_dt, _prepare, _solution
+from lqtjax.constrained.limits import arrival
+from lqtjax.constrained.problem import (
+    DEFAULT_SETTINGS,
+    FEASIBLE_VIOLATION,
+    MAX_ITER,
+    SOLVED,
+    ConstrainedSolution,
+    Limits,
+    Settings,
+)
+from lqtjax.systems import LinearSystem
+from lqtjax.weights import Weights
+
+
+def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
+               limits: Limits, x0: ArrayLike | None = None, *, tol=1e-3,
+               max_deviation: float | None = None, deviation: str = "time",
+               s_max: float = 8.0, steps: int = 10,
+               settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
+    """Slow each path down by the smallest factor ``s >= 1`` that makes its timing feasible.
+
+    The reference keeps its samples and its period becomes ``s dt`` (the path stretched in time
+    by ``s``; resample the result at ``dt`` if needed). A timing is feasible when the
+    constrained solve with the terminal rows of :func:`arrival` (at the last sample and at rest
+    within ``tol`` at ``t_N``) finds an iterate that holds every bound to
+    ``FEASIBLE_VIOLATION`` (converged, or stopped at ``max_iter``: ``status`` tells) and, if
+    ``max_deviation`` is given, the deviation is at most ``max_deviation``: with
+    ``deviation="time"`` the time-aligned tracking error ``max_k |y_k - r_k|``, with
+    ``deviation="path"`` the geometric one, ``max_k`` of the distance from ``y_k`` to the
+    polyline through the samples ``r_0..r_N`` (a trajectory may lag its timing and still keep
+    to the path: shorter factors for the same deviation; ``O(N^2 p)`` work per probe).
+    ``s`` is found per path by bisection on ``log s`` in ``[1, s_max]``
+    (``steps`` halvings, warm-started from the last feasible solve), so it is within a factor
+    ``s_max**(2**-steps)`` above the smallest feasible factor if feasibility is monotone in
+    ``s``. Paths infeasible even at ``s_max`` come back with ``scale = s_max`` and
+    ``feasible = False``.
+
+    Returns:
+        :class:`ConstrainedSolution` at the chosen factor (``scale``, per path).
+    """
+    if not s_max >= 1:
+        raise ValueError(f"s_max must be >= 1, got {s_max!r}")
+    if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"steps must be a non-negative int, got {steps!r}")
+    if deviation not in ("time", "path"):
+        raise ValueError(f"deviation must be 'time' or 'path', got {deviation!r}")
+    geometric = deviation == "path"
+    term = arrival(system, reference, tol)
+    pr = _prepare(system, weights, reference, dt, limits, x0, term)
+    B, N = pr.r.shape[0], pr.r.shape[1] - 1
+    md = jnp.inf if max_deviation is None else max_deviation
+    with jax.default_matmul_precision("highest"):
+        out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
+                               pr.tgtN, _cold(pr.rows, B, N, pr.dtype),
+                               jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
+                               settings, steps, geometric)
+    sol = _solution(out, viol, pr.system.D, pr.batch, s)
+    ok = _found(sol.status, sol.violation) & _deviation_ok(
+        sol.y, pr.r.reshape(sol.y.shape), md, geometric)
+    return sol._replace(feasible=ok)
+
+
+def _found(status, viol):
+    """A feasible iterate was found: within the bounds, converged or stopped at max_iter."""
+    return ((status == SOLVED) | (status == MAX_ITER)) & (viol <= FEASIBLE_VIOLATION)
+
+
+def path_deviation(y: ArrayLike, r: ArrayLike) -> Array:
+    """``max_k`` of the distance from ``y_k`` to the polyline through ``r_0..r_N``: ``(...,)``.
+
+    Args:
+        y: ``(..., K, p)`` points.
+        r: ``(..., N+1, p)`` the polyline's vertices (``N >= 1``).
+    """
+    y, r = jnp.asarray(y), jnp.asarray(r)
+    a, d = r[..., :-1, :], r[..., 1:, :] - r[..., :-1, :]  # (..., N, p)
+    dd = jnp.sum(d * d, axis=-1)
+
+    def at(yk):  # (..., p) -> (...,)
+        w = yk[..., None, :] - a
+        t = jnp.clip(jnp.sum(w * d, axis=-1) / jnp.where(dd > 0, dd, 1.0), 0.0, 1.0)
+        return jnp.min(jnp.sqrt(jnp.sum((w - t[..., None] * d) ** 2, axis=-1)), axis=-1)
+
+    return jnp.max(lax.map(at, jnp.moveaxis(y, -2, 0)), axis=0)
+
+
+def _deviation_ok(y, r, md, geometric=False):
+    if geometric:
+        return path_deviation(y, r) <= md
+    return jnp.max(jnp.linalg.norm(y - r, axis=-1), axis=-1) <= md
+
+
+@jax.jit(static_argnames=("settings", "steps", "geometric"))
+def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps, geometric):
+    def one(r, x0, tgt, w0, b):
+        def solve_at(sc, w):
+            out, viol = _one_dt(system, W, rows, dt * sc, settings, r, x0, tgt, w, b)
+            ok = _found(out.status, viol)
+            return out, viol, ok & _deviation_ok(out.x @ system.D.T, r, md, geometric)
+
+        _, _, ok1 = solve_at(jnp.ones_like(dt), w0)
+
+        def bisect(_, c):
+            lo, hi, w = c
+            mid = jnp.sqrt(lo * hi)
+            out, _, ok = solve_at(mid, w)
+            w = jax.tree.map(lambda a, b: jnp.where(ok, a, b), out.warm, w)
+            return jnp.where(ok, lo, mid), jnp.where(ok, mid, hi), w
+
+        _, hi, w = lax.fori_loop(0, steps, bisect, (jnp.ones_like(dt), s_max, w0))
+        s = jnp.where(ok1, 1.0, hi)
+        out, viol, _ = solve_at(s, w)
+        return out, viol, s
+
+    return jax.vmap(one)(r, x0, tgtN, warm, _bounds(rows))
