@@ -5,7 +5,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 
-.PHONY: demo test reproduce bench clean fuzz fuzz-parallel test-limits bench-limits
+.PHONY: demo test reproduce bench clean fuzz fuzz-parallel test-limits test-long bench-limits
 
 # (re)build the environment whenever pyproject.toml changes
 $(VENV)/.installed: pyproject.toml .ci/constraints.txt
@@ -48,9 +48,17 @@ fuzz-parallel: $(VENV)/.installed
 		> results/fuzz/log.txt 2>&1 || true
 	$(PY) tests/fuzz_merge.py results/fuzz_report.json results/fuzz/shard-*.json
 
-# the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32)
+# the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32,
+# torque limits' infeasible timing)
 test-limits: $(VENV)/.installed
-	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/test_constrained.py
+	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/test_constrained.py \
+		tests/test_torque_limits.py
+
+# every opt-in test kept out of the 15-minute default (limits, decoupled float32, the tuning
+# timing run, the fuzz regressions of the parallel strategy)
+test-long: $(VENV)/.installed
+	LQTJAX_CONSTRAINED=full LQTJAX_DECOUPLE_ALL=1 LQTJAX_LONG=1 LQTJAX_FUZZ=medium \
+		$(PY) -m pytest -q -n auto --dist loadfile
 
 # hard v/a/j limits beside Ruckig and TOPP-RA (installs the bench-limits extra)
 bench-limits: $(VENV)/.installed

@@ -26,3 +26,29 @@ try:
     settings.load_profile(os.environ.get("LQTJAX_FUZZ", "fast"))
 except ImportError:  # hypothesis is only needed by the fuzz suite
     pass
+
+
+# Every compiled XLA executable keeps its code mapped. An xdist worker that runs half the suite
+# compiles thousands of them and can reach the kernel's vm.max_map_count (65530): LLVM then
+# fails to map new code and the worker died with a segfault inside backend_compile (CI,
+# test_solve_grad after ~20 files; four files alone reached 28,800 maps). Between modules,
+# drop jax's caches once a process holds more than half the limit.
+_MAP_LIMIT = 32_768
+
+
+def _mapped_regions() -> int:
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            return sum(1 for _ in f)
+    except OSError:  # not Linux
+        return 0
+
+
+def pytest_runtest_teardown(item, nextitem):
+    if nextitem is not None and nextitem.module is item.module:
+        return
+    if _mapped_regions() > _MAP_LIMIT:
+        import gc
+
+        jax.clear_caches()
+        gc.collect()

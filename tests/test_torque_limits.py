@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
-from test_constrained import TIGHT, _dense_qp, _sine_case
+from test_constrained import TIGHT, _dense_qp, _sine_case, full
 
 import lqtjax as lqt
 from lqtjax import constrained as C
@@ -110,6 +110,7 @@ def test_torque_bound_holds_by_inverse_dynamics():
     assert err.max() < 0.02  # 0.004 measured
 
 
+@full  # ~30 s on 2 cores: in make test-limits, out of the 15-minute default
 def test_infeasible_timing_is_reported_and_a_slower_timing_is_feasible():
     plant = mp.computed_torque_plant("two_link", space="joint")
     # shoulder 1 rad in 0.4 s, rest to rest: |q1''| <= 25 N m / M11 (~2 kg m^2) needs >= 0.57 s

@@ -1,6 +1,7 @@
 """lqtjax.tuning: gradients against central finite differences, tuning judged on held-out
 references against the paper's hand-set weights, and the input errors."""
 
+import os
 import sys
 import time
 
@@ -132,6 +133,8 @@ def test_hydraulic_tuning_beats_paper_weights_on_held_out(hyd):
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(os.environ.get("LQTJAX_LONG") != "1",
+                    reason="a timing run (50 s): LQTJAX_LONG=1 (make test-long)")
 def test_tuning_time_8_references_2s_50_steps():
     """The acceptance case: 8 references of 2 s at 1 kHz, 50 Adam steps; prints the time."""
     start = time.perf_counter()
