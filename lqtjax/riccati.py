@@ -32,7 +32,7 @@ class RiccatiSolution(NamedTuple):
     ok: Array
 
 
-def _psd_terminal(D: Array, S: Array) -> Array:
+def _psd_terminal(R_N: Array, D: Array, S: Array) -> Array:
     """``D'SD + diag(gamma (|D|'|S||D|) 1)``, ``gamma = 2 p eps``: ``R_N`` made PSD in rounding.
 
     The fallback of :func:`riccati_pass` where the pass from ``D'SD`` overflowed. With a
@@ -48,7 +48,7 @@ def _psd_terminal(D: Array, S: Array) -> Array:
     """
     gamma = 2 * D.shape[0] * jnp.finfo(D.dtype).eps
     bound = jnp.abs(D).T @ jnp.abs(S) @ jnp.abs(D)
-    return D.T @ S @ D + jnp.diag(gamma * bound.sum(axis=1))
+    return R_N + jnp.diag(gamma * bound.sum(axis=1))
 
 
 def riccati_pass(scheme, model, strategy, n_steps: int, horizon: str) -> RiccatiSolution:
@@ -66,9 +66,10 @@ def riccati_pass(scheme, model, strategy, n_steps: int, horizon: str) -> Riccati
     """
     if horizon == "finite":
         D, S = model.system.D, model.weights.S
-        R = strategy.riccati(model.element, D.T @ S @ D, n_steps)  # (15)-(16)
+        R_N = D.T @ S @ D
+        R = strategy.riccati(model.element, R_N, n_steps)  # (15)-(16)
         R = jax.lax.cond(jnp.all(jnp.isfinite(R)), lambda: R, lambda: strategy.riccati(
-            model.element, _psd_terminal(D, S), n_steps))
+            model.element, _psd_terminal(R_N, D, S), n_steps))
         ok = jnp.asarray(True)
     else:
         X, ok = scheme.infinite(model)

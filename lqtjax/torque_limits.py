@@ -109,7 +109,7 @@ class TorquePlan(NamedTuple):
 
 def status_messages(status: ArrayLike) -> list[str]:
     """Readable names of the distinct status codes present in ``status``."""
-    return [STATUS_NAMES[int(s)] for s in np.unique(np.asarray(status))]
+    return C.status_messages(status, STATUS_NAMES)
 
 
 def mass_and_bias(plant: ComputedTorquePlant, q: Array, qd: Array) -> tuple[Array, Array]:

@@ -129,6 +129,6 @@ class ConstrainedSolution(NamedTuple):
     scale: Array
 
 
-def status_messages(status: ArrayLike) -> list[str]:
-    """Readable names of the distinct status codes present in ``status``."""
-    return [STATUS_NAMES[int(s)] for s in np.unique(np.asarray(status))]
+def status_messages(status: ArrayLike, names: dict[int, str] = STATUS_NAMES) -> list[str]:
+    """Readable names (``names``: code -> name) of the distinct status codes in ``status``."""
+    return [names[int(s)] for s in np.unique(np.asarray(status))]
