@@ -35,7 +35,7 @@ clean:
 fuzz: $(VENV)/.installed
 	mkdir -p results
 	LQTJAX_FUZZ=long LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_REPORT=results/fuzz_report.json \
-		$(PY) -m pytest -q -s -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary"
+		$(PY) -m pytest -q -s -p no:cacheprovider tests/core/test_fuzz.py -k "test_fuzz_ or summary"
 
 # the same long profile split over FUZZ_JOBS processes (one shard each, own seeds), then merged
 FUZZ_JOBS ?= $(shell nproc)
@@ -44,15 +44,15 @@ fuzz-parallel: $(VENV)/.installed
 	seq 0 $$(($(FUZZ_JOBS) - 1)) | xargs -P $(FUZZ_JOBS) -I{} env LQTJAX_FUZZ=long \
 		LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_SHARD={}/$(FUZZ_JOBS) \
 		LQTJAX_FUZZ_REPORT=results/fuzz/shard-{}.json \
-		$(PY) -m pytest -q -p no:cacheprovider tests/test_fuzz.py -k "test_fuzz_ or summary" \
+		$(PY) -m pytest -q -p no:cacheprovider tests/core/test_fuzz.py -k "test_fuzz_ or summary" \
 		> results/fuzz/log.txt 2>&1 || true
 	$(PY) tests/fuzz_merge.py results/fuzz_report.json results/fuzz/shard-*.json
 
 # the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32,
 # torque limits' infeasible timing)
 test-limits: $(VENV)/.installed
-	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/test_constrained.py \
-		tests/test_torque_limits.py
+	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/constrained/test_constrained.py \
+		tests/mjx/test_torque_limits.py
 
 # every opt-in test kept out of the 15-minute default (limits, decoupled float32, the tuning
 # timing run, the fuzz regressions of the parallel strategy)

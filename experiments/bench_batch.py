@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import lqtjax as lqt  # noqa: E402
 from lqtjax import batch  # noqa: E402
-from lqtjax.io import save_json  # noqa: E402
+from lqtjax.files.atomic import save_json  # noqa: E402
 
 DT = 1e-3
 

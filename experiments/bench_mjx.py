@@ -38,10 +38,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
-from lqtjax import mjx_control as mc  # noqa: E402
-from lqtjax import mjx_models  # noqa: E402
-from lqtjax import mjx_plants as mp  # noqa: E402
-from lqtjax.io import save_json  # noqa: E402
+from lqtjax.files.atomic import save_json  # noqa: E402
+from lqtjax.mjx import control as mc  # noqa: E402
+from lqtjax.mjx import models as mjx_models  # noqa: E402
+from lqtjax.mjx import plants as mp  # noqa: E402
 
 DT = 1e-3
 

@@ -49,7 +49,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import lqtjax as lqt
 from lqtjax import batch
-from lqtjax.io import save_json
+from lqtjax.files.atomic import save_json
 
 
 def write_references(path: Path, B: int, N: int, p: int, dt: float, dtype, rows: int = 4096,

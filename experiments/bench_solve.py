@@ -53,9 +53,9 @@ import peers  # noqa: E402
 import lqtjax as lqt  # noqa: E402
 
 try:
-    from lqtjax.io import save_json
+    from lqtjax.files.atomic import save_json
 except ImportError:  # older checkouts
-    from lqtjax.io import save_json
+    from lqtjax.files.atomic import save_json
 
 DT, N, Q, P = 1e-3, 4000, 1e4, 1.0
 N_WAYPOINTS, SPEED, EXTENT = 6, 1.0, 0.5

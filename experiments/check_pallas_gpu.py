@@ -1,4 +1,4 @@
-"""GPU self-check of ``strategy="fused"`` (the Pallas kernels of ``lqtjax.pallas_scan``).
+"""GPU self-check of ``strategy="fused"`` (the Pallas kernels of ``lqtjax.core.fused``).
 
 One run validates and measures the kernels on the GPU (jax, numpy and this checkout only):
 
@@ -41,8 +41,8 @@ import numpy as np  # noqa: E402
 from bench_solve import DT, bench_case, machine_info, problem, save_json, timed  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
-from lqtjax.pallas_scan import DEFAULT_BLOCK, Fused  # noqa: E402
-from lqtjax.strategies import Sequential  # noqa: E402
+from lqtjax.core.fused import DEFAULT_BLOCK, Fused  # noqa: E402
+from lqtjax.core.strategies import Sequential  # noqa: E402
 
 FULL = dict(batches=(1, 1024, 16384), n_steps=4000, dof=6, repeats=5,
             blocks=(64, 128, 256, 512), warps=(2, 4), chunks=(1, 8, 16))

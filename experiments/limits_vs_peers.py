@@ -43,8 +43,8 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import lqtjax as lqt  # noqa: E402
 from lqtjax import constrained as C  # noqa: E402
-from lqtjax.io import AtomicFiles  # noqa: E402
-from lqtjax.systems import LinearSystem  # noqa: E402
+from lqtjax.files.atomic import AtomicFiles  # noqa: E402
+from lqtjax.plants.systems import LinearSystem  # noqa: E402
 
 CASES = {"2d": dict(dof=2, v=1.0, a=3.0, j=30.0, n_wp=5, seed=1),
          "6joint": dict(dof=6, v=2.0, a=6.0, j=60.0, n_wp=4, seed=2)}

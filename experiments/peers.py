@@ -155,7 +155,7 @@ def run_trajax(prob: Problem, repeats: int) -> dict:
     """google/trajax ``tvlqr`` + ``rollout`` under ``vmap``: the sampled (ZOH) problem."""
     from trajax.tvlqr import rollout, tvlqr
 
-    from lqtjax.discretize import zoh
+    from lqtjax.core.discretize import zoh
 
     n, m = prob.B.shape
     T, dt = prob.n_steps, prob.dt

@@ -6,16 +6,16 @@ discrete LQT at a ``--period`` controller under joint-space computed torque, lim
 ``--tau-max``. For each path, ``max_{k,i} |tau_i| / tau_max_i`` of:
 
 - ``unconstrained``: the LQT plan (``lqt.solve(method="discrete")``);
-- ``constrained``: the plan of :func:`lqtjax.torque_limits.plan` (inverse-dynamics boxes);
+- ``constrained``: the plan of :func:`lqtjax.mjx.torque_limits.plan` (inverse-dynamics boxes);
 
 each evaluated three ways:
 
 - ``plan@samples``: the plan's torque ``M(q_k) u_k + b(q_k, q'_k)`` at its samples (what the
   constrained plan guarantees);
 - ``plan held``: the plan's torque on the 1 ms plant grid with ``u_k`` held (exact ZOH motion;
-  :func:`lqtjax.torque_limits.held_torque`);
+  :func:`lqtjax.mjx.torque_limits.held_torque`);
 - ``rollout``: the torque the MJX arm applies while tracking the plan with the LQT feedback
-  (:func:`lqtjax.torque_limits.controller`), with the matched model and with ``--payloads``
+  (:func:`lqtjax.mjx.torque_limits.controller`), with the matched model and with ``--payloads``
   (kg) at the end effector that the controller does not know.
 
 A second constrained row plans to ``(1 - --reserve) tau_max`` and is measured against
@@ -44,9 +44,9 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import lqtjax as lqt  # noqa: E402
-from lqtjax import mjx_plants as mp  # noqa: E402
-from lqtjax import torque_limits as TL  # noqa: E402
-from lqtjax.io import save_json  # noqa: E402
+from lqtjax.files.atomic import save_json  # noqa: E402
+from lqtjax.mjx import plants as mp  # noqa: E402
+from lqtjax.mjx import torque_limits as TL  # noqa: E402
 
 #: Arms: the MJX model, joint-space centre [rad] of the waypoint box, default limits [N m].
 #: The 2-link arm is planar (no gravity torque); the 3-joint arm (``hydraulic_arm``, here under

@@ -13,7 +13,8 @@ every finished chunk whose file still has its recorded sha256, and computes only
 missing or damaged chunk file is computed again). A different input is refused with a
 ``ValueError``. A chunk counts as finished once the manifest lists it; publishing the chunk file
 and the manifest together is one block that SIGINT/SIGTERM wait for (under
-:func:`lqtjax.io.exit_on_signals`), so an interrupted run never loses or repeats a chunk. Only a
+:func:`lqtjax.files.atomic.exit_on_signals`), so an interrupted run never loses or repeats a chunk.
+Only a
 ``SIGKILL`` (or a power cut) between the two renames can leave a chunk file that is not listed;
 that chunk is computed again.
 

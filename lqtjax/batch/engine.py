@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 
-from lqtjax import io
 from lqtjax.batch.manifest import (
     CHUNKS,
     FORMAT,
@@ -35,6 +34,7 @@ from lqtjax.batch.manifest import (
 )
 from lqtjax.batch.plan import positive_int
 from lqtjax.batch.shard import shard_solve
+from lqtjax.files import atomic as io
 
 
 def _take(a, start: int, size: int, batch: int):
@@ -86,7 +86,8 @@ def run_chunks(solve_chunk: Callable[..., Mapping[str, Any]], references, out_di
     Every chunk has ``chunk_size`` references: the last is padded with copies of the last
     reference and trimmed on write, so one compiled ``solve_chunk`` serves all chunks (with
     ``shard``, every chunk is padded further to a multiple of the device count if need be).
-    Signals: wrap the call in :func:`lqtjax.io.exit_on_signals` (the CLI does) for SIGINT to
+    Signals: wrap the call in :func:`lqtjax.files.atomic.exit_on_signals` (the CLI does) for SIGINT
+    to
     exit 130 and SIGTERM 143 at once, leaving the finished chunks and no temporaries; without
     it a ``KeyboardInterrupt`` unwinds and leaves the same.
 

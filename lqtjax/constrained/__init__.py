@@ -1,6 +1,6 @@
 """Hard limits: constrained LQT for the discrete (zero-order-hold) method, solved by ADMM.
 
-The problem is the exact ZOH tracking problem of ``method="discrete"`` (:class:`lqtjax.schemes.
+The problem is the exact ZOH tracking problem of ``method="discrete"`` (:class:`lqtjax.core.schemes.
 Discrete`) with box limits on linear functions of the state and the input:
 
     min  1/2 e_N' S e_N + dt/2 sum_{k<N} (e_k' Q e_k + u_k' P u_k),   e_k = r_k - D x_k

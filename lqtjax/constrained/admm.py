@@ -24,9 +24,9 @@ from lqtjax.constrained.problem import (
     Terminal,
     WarmStart,
 )
-from lqtjax.discretize import zoh
-from lqtjax.systems import LinearSystem
-from lqtjax.weights import Weights, as_matrices
+from lqtjax.core.discretize import zoh
+from lqtjax.core.system import LinearSystem
+from lqtjax.core.weights import Weights, as_matrices
 
 
 class _Rows(NamedTuple):

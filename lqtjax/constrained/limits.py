@@ -7,7 +7,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from lqtjax.constrained.problem import Limits, Terminal
-from lqtjax.systems import LinearSystem
+from lqtjax.core.system import LinearSystem
 
 
 def _per_output(name, value, p, dtype):

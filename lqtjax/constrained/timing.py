@@ -18,8 +18,8 @@ from lqtjax.constrained.problem import (
     Limits,
     Settings,
 )
-from lqtjax.systems import LinearSystem
-from lqtjax.weights import Weights
+from lqtjax.core.system import LinearSystem
+from lqtjax.core.weights import Weights
 
 
 def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,

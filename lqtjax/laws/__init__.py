@@ -20,11 +20,11 @@ position only (the TR400's 100 Hz P controller); every law is ``v_k = -Kp z1_k +
 
 :func:`simulate_sampled` runs a law on a plant with sample-and-hold and an exact zero-order-hold
 plant between fine steps. The paper's measures of the simulated signals (ramp lag, corner
-error, oscillation, path deviation) are in :mod:`lqtjax.metrics`.
+error, oscillation, path deviation) are in :mod:`lqtjax.paper.metrics`.
 
 The laws are split by concern -- :mod:`lqtjax.laws.computed_torque` (§4),
 :mod:`lqtjax.laws.hydraulic` (§6) and :mod:`lqtjax.laws.simulation` (the closed loops) -- and
-re-exported here; the servo parameters live with the plants in :mod:`lqtjax.servos`.
+re-exported here; the servo parameters live with the plants in :mod:`lqtjax.plants.servos`.
 """
 
 from lqtjax.laws.computed_torque import (
@@ -51,7 +51,7 @@ from lqtjax.laws.simulation import (
     simulate_affine,
     simulate_sampled,
 )
-from lqtjax.servos import TR400_JOINT1, ServoParams, servo_plant
+from lqtjax.plants.servos import TR400_JOINT1, ServoParams, servo_plant
 
 __all__ = [
     "TR400_JOINT1",

@@ -16,10 +16,14 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from lqtjax.core.solve import feedforward, solve
+from lqtjax.core.weights import Weights
 from lqtjax.laws.simulation import Response, _check_reference, _response, _start, simulate_affine
-from lqtjax.solve import feedforward, solve
-from lqtjax.systems import LinearSystem, acceleration_feedforward_error_form, double_integrator
-from lqtjax.weights import Weights
+from lqtjax.plants.systems import (
+    LinearSystem,
+    acceleration_feedforward_error_form,
+    double_integrator,
+)
 
 # ----------------------------------------------------------------------------- references
 
@@ -64,7 +68,8 @@ def acceleration_feedforward(reference: ArrayLike, dt: float, weights: Weights,
 
     ``u = q0'' + g1 Δq + g2 Δq'`` with ``Δq = q - q0``: the gains ``G = [g1, g2]`` (26)-(32) come
     from the Riccati pass of the error system (22) ``Δq'' = u`` (``lqt.solve`` on
-    :func:`lqtjax.systems.acceleration_feedforward_error_form` with a zero reference); ``q0'`` and
+    :func:`lqtjax.plants.systems.acceleration_feedforward_error_form` with a zero reference);
+    ``q0'`` and
     ``q0''`` are :func:`finite_differences` of the sampled ``reference``. With exact derivatives
     the closed loop is (22) and tracks perfectly from a matching start; with a position-only
     reference that has corners the feedforward is a spike ``Δv / dt`` at every corner. The loop

@@ -3,7 +3,8 @@
 Every law is ``v_k = -Kp z1_k + f_k`` (a :class:`~lqtjax.laws.simulation.SampledLaw`):
 :func:`p_feedback_law` (44), :func:`velocity_feedforward_law` (46), :func:`lqt_simplified_law`
 (41)-(43) and :func:`lqt_full_model_law` (47) with the sub-optimal ``h`` of
-:func:`closed_loop_adjoint`. The servo itself (:class:`lqtjax.servos.ServoParams`) is plant data.
+:func:`closed_loop_adjoint`. The servo itself (:class:`lqtjax.plants.servos.ServoParams`) is plant
+data.
 """
 
 from __future__ import annotations
@@ -13,13 +14,13 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from lqtjax.core.numerics import ramp_step
+from lqtjax.core.solve import Solution, solve
+from lqtjax.core.weights import Weights, as_matrices
 from lqtjax.laws.computed_torque import finite_differences
 from lqtjax.laws.simulation import SampledLaw, _check_reference, _control_grid
-from lqtjax.numerics import ramp_step
-from lqtjax.servos import TR400_JOINT1, ServoParams, servo_plant
-from lqtjax.solve import Solution, solve
-from lqtjax.systems import LinearSystem, single_integrator
-from lqtjax.weights import Weights, as_matrices
+from lqtjax.plants.servos import TR400_JOINT1, ServoParams, servo_plant
+from lqtjax.plants.systems import LinearSystem, single_integrator
 
 
 def _p_law(kp, ff, dtype):

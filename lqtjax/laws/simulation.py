@@ -16,9 +16,9 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
-from lqtjax.discretize import zoh
-from lqtjax.numerics import rk4
-from lqtjax.systems import LinearSystem
+from lqtjax.core.discretize import zoh
+from lqtjax.core.numerics import rk4
+from lqtjax.core.system import LinearSystem
 
 
 class Response(NamedTuple):

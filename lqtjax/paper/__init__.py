@@ -11,7 +11,6 @@ and :func:`run_command` are the ``reproduce`` subcommand of :mod:`lqtjax.cli`.
 from __future__ import annotations
 
 import importlib
-import json
 from pathlib import Path
 
 #: study name -> module; each has ``run(out_dir) -> dict`` writing its figures and metrics.
@@ -32,21 +31,3 @@ def run_studies(out_dir, only: str | None = None) -> dict:
     return {name: module.run(Path(out_dir)) for name, module in modules.items()}
 
 
-def add_parser(sub) -> None:
-    """Add the ``reproduce`` subcommand to the ``argparse`` subparsers ``sub``."""
-    rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
-    rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")
-    rep.add_argument("--only", choices=tuple(STUDIES), default=None,
-                     help="run one study: 'paper' (linear models, Figs 1-7) or 'mjx' (MuJoCo "
-                          "arms); default both")
-    rep.set_defaults(func=run_command)
-
-
-def run_command(args) -> int:
-    """``lqtjax reproduce``: run the studies in float64, print their metrics as JSON."""
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    metrics = run_studies(args.out, args.only)
-    print(json.dumps(metrics, indent=2, default=float))
-    return 0

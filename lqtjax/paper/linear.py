@@ -24,9 +24,11 @@ import jax
 import numpy as np
 
 import lqtjax as lqt
-from lqtjax import baselines, laws, metrics, plotting
-from lqtjax import references as refs
-from lqtjax.io import save_json
+from lqtjax import laws
+from lqtjax.files.atomic import save_json
+from lqtjax.paper import baseline as baselines
+from lqtjax.paper import metrics, plotting
+from lqtjax.paths import references as refs
 
 DT = 1e-3  # [s] grid of the off-line computations and of the plant simulation
 W5 = lqt.Weights(Q=1e4, P=1.0)  # §5: s = 0, p = 1, q = 1e4

@@ -31,11 +31,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import lqtjax as lqt
-from lqtjax import laws, metrics, mjx_models, plotting
-from lqtjax import mjx_control as mc
-from lqtjax import mjx_plants as mp
-from lqtjax import references as refs
-from lqtjax.io import save_json
+from lqtjax import laws
+from lqtjax.files.atomic import save_json
+from lqtjax.mjx import control as mc
+from lqtjax.mjx import models as mjx_models
+from lqtjax.mjx import plants as mp
+from lqtjax.paper import metrics, plotting
+from lqtjax.paths import references as refs
 
 DT = 1e-3  # [s] plant step; also the §5 controller period
 W5 = lqt.Weights(Q=1e4, P=1.0)  # §5: s = 0, p = 1, q = 1e4

@@ -17,6 +17,7 @@ from jax import Array
 from jax.flatten_util import ravel_pytree
 from jax.typing import ArrayLike
 
+from lqtjax.core.weights import Weights
 from lqtjax.tuning._objective import (
     LossTerms,
     TuningParams,
@@ -26,7 +27,6 @@ from lqtjax.tuning._objective import (
 from lqtjax.tuning._problems import (
     TuningProblem,
 )
-from lqtjax.weights import Weights
 
 # ----------------------------------------------------------------------------- the optimiser
 #: ``mode="auto"`` uses forward mode (``jax.jacfwd``) up to this many trainable scalars, reverse

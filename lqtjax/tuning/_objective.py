@@ -10,7 +10,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from lqtjax.weights import Weights
+from lqtjax.core.weights import Weights
 
 #: The hand-set weights of §5: ``q_ii = 1e4, p_ii = 1, s_ii = 0`` (a 10 rad/s closed loop).
 PAPER_WEIGHTS = Weights(Q=1e4, P=1.0)

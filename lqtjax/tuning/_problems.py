@@ -12,8 +12,9 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
-from lqtjax.solve import solve
-from lqtjax.systems import LinearSystem, double_integrator
+from lqtjax.core.solve import solve
+from lqtjax.core.weights import Weights
+from lqtjax.plants.systems import LinearSystem, double_integrator
 from lqtjax.tuning._objective import (
     PAPER_WEIGHTS,
     LossTerms,
@@ -25,7 +26,6 @@ from lqtjax.tuning._objective import (
     to_kp,
     to_weights,
 )
-from lqtjax.weights import Weights
 
 
 class TuningProblem(NamedTuple):
@@ -208,7 +208,7 @@ def computed_torque_problem(plant, *, tau_max: ArrayLike | None = None, period: 
             ``qpos0 + 0.5`` rad: away from the stretched-out singularity).
         paper: the hand-set weights returned by ``init`` (§5: q = 1e4, p = 1).
     """
-    from lqtjax import mjx_plants as mp
+    from lqtjax.mjx import plants as mp
 
     if not isinstance(plant, mp.ComputedTorquePlant):
         raise ValueError(f"plant must be a computed_torque_plant, got {type(plant).__name__}")
@@ -273,7 +273,7 @@ def hydraulic_problem(plant, *, period: float = 0.01, u_max: float | None = None
         extend: as :func:`computed_torque_problem` (here the end effect is (43), ``h1(t_f) = 0``:
             the feedforward of (41) fades to 0 over ``1 / (K Kp)`` s before ``t_f``).
     """
-    from lqtjax import mjx_plants as mp
+    from lqtjax.mjx import plants as mp
 
     if not isinstance(plant, mp.HydraulicPlant) or plant.measurement != "position":
         raise ValueError("plant must be a hydraulic_plant with measurement='position'")

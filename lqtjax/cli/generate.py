@@ -1,0 +1,377 @@
+"""``lqtjax generate``: solve a batch of references and write trajectories, atomically.
+
+The input comes through :mod:`lqtjax.cli.inputs`, the solve through :mod:`lqtjax.cli.pipeline`
+(in one piece, or in chunks planned by :mod:`lqtjax.cli.memory` and run by :mod:`lqtjax.batch`),
+the files through :mod:`lqtjax.files`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lqtjax.cli.inputs import DEFAULT_DT, check_dt, check_x0, read_inputs
+from lqtjax.cli.memory import (
+    _chunk_plan,
+    _size,
+    default_memory_budget,
+    parse_size,
+    solve_memory_bytes,
+)
+from lqtjax.files.atomic import AtomicFiles
+
+PREVIEW_REFERENCES = 4
+
+
+PREVIEW_AXES = 8
+
+
+OUTPUTS = ("trajectories.npz", "metadata.json", "preview.png", "overview.png")
+
+
+def check_out(out: Path) -> None:
+    """``--out`` must be (or become) a writable folder whose outputs are not folders."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    ancestor = out
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"--out {out}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"--out {out}: cannot write in {ancestor}")
+    for name in OUTPUTS:
+        if (out / name).exists() and not (out / name).is_file():
+            raise ValueError(f"--out {out}: {out / name} exists and is not a file")
+    for name in ("paths", "ros"):  # the per-path exports
+        if (out / name).exists() and not (out / name).is_dir():
+            raise ValueError(f"--out {out}: {out / name} exists and is not a folder")
+
+
+def _check_options(args) -> None:
+    """The options that need no input: weights (their count is checked later), times."""
+    from lqtjax.cli.pipeline import per_axis
+
+    for name in ("q", "p", "s"):
+        text = getattr(args, name)
+        per_axis(text, len(str(text).split(",")), f"--{name}", positive=name == "p")
+    if args.dt is not None:
+        check_dt(args.dt, "--dt")
+    for name in ("speed", "dwell", "hold"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and (v > 0 if name == "speed" else v >= 0)):
+            raise ValueError(f"--{name} must be a finite number {'>' if name == 'speed' else '>='}"
+                             f" 0, got {v}")
+
+
+def plot_overview(t, y, reference, path, *, title: str) -> str:
+    """The first few responses (solid) and references (dashed); returns what was drawn.
+
+    ``p == 2``: the xy paths (:func:`lqtjax.paper.plotting.plot_xy_paths`); any other ``p``: each
+    axis
+    (the first ``PREVIEW_AXES``) against time, one panel per axis.
+    """
+    from lqtjax.paper import plotting
+
+    p = np.shape(y)[-1]
+    y = np.asarray(y).reshape(-1, *np.shape(y)[-2:])[:PREVIEW_REFERENCES]
+    ref = np.asarray(reference).reshape(-1, *np.shape(reference)[-2:])[:PREVIEW_REFERENCES]
+    if p == 2:
+        plotting.plot_xy_paths(y, references=ref, path=path, title=title)
+        return "xy paths"
+    rows = min(p, PREVIEW_AXES)
+    fig, axes = plotting.figure(nrows=rows, figsize=(6.5, 1.0 + 1.4 * rows))
+    t = np.asarray(t)
+    for i, ax in enumerate(axes):
+        for b in range(y.shape[0]):
+            ax.plot(t, y[b, :, i], "-", lw=1.3, color=f"C{b}")
+            ax.plot(t, ref[b, :, i], "--", lw=0.8, color=f"C{b}", alpha=0.7)
+        ax.set_ylabel(f"axis {i}")
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("t [s]")
+    axes[0].set_title(title)
+    plotting.save(fig, path)
+    return f"each axis against time ({rows} of {p} axes)"
+
+
+def plot_preview(point, t, reference, path, *, names: dict, units: dict, title: str) -> str:
+    """The first path: position, velocity, acceleration and control against time
+    (:func:`lqtjax.paper.plotting.plot_path_preview`); returns what was drawn."""
+    from lqtjax.paper import plotting
+
+    plotting.plot_path_preview(t, point.position, point.velocity, point.acceleration, point.u,
+                               path, reference=reference, axes=names["axes"],
+                               inputs=names["inputs"], units=units, title=title)
+    return "position, velocity, acceleration and control of the first path"
+
+
+EXPORTS = ("npz", "csv", "json", "ros")
+
+
+def _weights(args, p: int, m: int) -> dict:
+    from lqtjax.cli.pipeline import per_axis
+
+    return {"q": per_axis(args.q, p, "--q"), "p": per_axis(args.p, m, "--p", positive=True),
+            "s": per_axis(args.s, p, "--s")}
+
+
+LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
+
+
+def _limits(args, plant, p: int, m: int, dtype):
+    """``--vmax/--amax/--jmax`` (per output axis) and ``--umax`` (per input) as hard limits."""
+    given = {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
+    if not given:
+        return None
+    import jax.numpy as jnp
+
+    import lqtjax as lqt
+    from lqtjax.cli.pipeline import per_axis
+
+    if args.method != "discrete" or args.horizon != "finite":
+        raise ValueError(f"--{next(iter(given))}: hard limits are solved for --method discrete "
+                         f"and --horizon finite, got --method {args.method} --horizon "
+                         f"{args.horizon}")
+    bounds = {k: per_axis(v, m if k == "umax" else p, f"--{k}", positive=True)
+              for k, v in given.items()}
+    system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
+    return lqt.constrained.derivative_limits(system, **bounds)
+
+
+def _safe_names(ids: list[str]) -> list[str]:
+    safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in i).strip(".") or "path"
+            for i in ids]
+    if len(set(safe)) < len(safe):
+        return [f"{b:04d}_{s}" for b, s in enumerate(safe)]
+    return safe
+
+
+def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, inputs) -> dict:
+    """Per-path files: ``paths/<id>.csv|json`` and ``ros/<id>.csv``, all-or-nothing per folder."""
+    from lqtjax.files import formats
+
+    written = {}
+    files_ = _safe_names(inputs.path_ids)
+    for kind in ("csv", "json", "ros"):
+        if kind not in formats_:
+            continue
+        folder = out / ("ros" if kind == "ros" else "paths")
+        with AtomicFiles(folder) as files:
+            for b, name in enumerate(files_):
+                end = int(arrays["length"][b])
+                suffix = ".json" if kind == "json" else ".csv"
+                with open(files.stage(name + suffix), "w") as f:
+                    if kind == "ros":
+                        formats.write_csv(f, formats.ros_table(
+                            arrays["t"][:end], point.position[b, :end], point.velocity[b, :end],
+                            point.acceleration[b, :end], names["axes"]))
+                    elif kind == "csv":
+                        formats.write_csv(f, formats.path_table(arrays, b, names))
+                    else:
+                        formats.write_json(f, {"path_id": inputs.path_ids[b],
+                                               **formats.path_table(arrays, b, names)})
+        written[kind] = str(folder)
+    return written
+
+
+def _generate(args) -> int:
+    # everything that can be checked is checked before solving, and nothing is written before
+    # the solve and the summary have succeeded
+    from lqtjax.cli import pipeline
+
+    _check_options(args)
+    out = Path(args.out)
+    check_out(out)
+    wanted = [f.strip() for f in args.format.split(",")]
+    if not set(wanted) <= set(EXPORTS):
+        raise ValueError(f"--format must be a comma-separated list of {EXPORTS}, got "
+                         f"{args.format!r}")
+    start = time.perf_counter()
+    inputs = read_inputs(args)
+    reference, dt = inputs.reference, inputs.dt
+    *batch, samples, p = reference.shape
+    import jax
+
+    if args.x64:
+        jax.config.update("jax_enable_x64", True)
+    plant = pipeline.plant(args.plant, inputs.axes, args.unit)
+    n, m = plant.system.n_states, plant.system.n_inputs
+    weights = _weights(args, p, m)
+    x0 = inputs.x0
+    if x0 is not None:
+        x0 = check_x0(x0, tuple(batch), n, f"--input {args.input}")
+        x0 = np.broadcast_to(x0, (*batch, n)).reshape(-1, n)
+    n_refs = math.prod(batch)
+    need = solve_memory_bytes(n_refs, samples, n, m, p, 8 if args.x64 else 4, args.method)
+    chunked = args.chunk_size is not None or need > args.max_memory
+    if chunked:
+        plan = _chunk_plan(args, n_refs, samples, n, m, p)  # raises if one reference is too big
+        if wanted != ["npz"]:
+            raise ValueError(f"--format {args.format}: per-path exports need the whole batch in "
+                             "memory; chunked runs write chunks/*.npz (read them with "
+                             "lqt.batch.load_results), so use --format npz or raise --max-memory")
+    read_s = time.perf_counter() - start
+
+    import lqtjax as lqt
+    from lqtjax.paths import trajectory as interpolate
+
+    start = time.perf_counter()
+    dtype = np.float64 if args.x64 else np.float32
+    W = lqt.Weights(Q=weights["q"], P=weights["p"], S=weights["s"])
+    solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
+                                  dtype=dtype, limits=_limits(args, plant, p, m, dtype))
+    flat = reference.reshape(-1, samples, p)
+    if chunked:
+        meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method,
+                                 horizon=args.horizon, weights=weights, n_samples=samples,
+                                 source=inputs.source, dtype=np.dtype(dtype).name,
+                                 extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
+        return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start)
+    res = solver.solve_chunk(flat, x0)
+    shared = solver.shared()
+    point = interpolate.at_samples(interpolate.Trajectory(
+        shared["t"], res["x"], res["u"], res["du"], np.asarray(args.method == "discrete"),
+        plant.system))
+    solve_s = time.perf_counter() - start
+
+    start = time.perf_counter()
+    mask = inputs.mask.reshape(-1, samples)
+    arrays = {"t": dt * np.arange(samples), **res, "G": shared["G"], "reference": flat,
+              "mask": mask, "length": inputs.length.reshape(-1)}
+    names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
+    meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
+                             weights=weights, n_samples=samples, source=inputs.source,
+                             dtype=np.dtype(dtype).name,
+                             extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
+    err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
+    title = f"LQT, {plant.name} plant: path {inputs.path_ids[0]}"
+    with AtomicFiles(out) as files:
+        exports = _exports(out, wanted, arrays, point, names, inputs)
+        with open(files.stage("trajectories.npz"), "wb") as f:
+            shaped = {k: (v.reshape((*batch, *v.shape[1:])) if k not in ("t", "G") else v)
+                      for k, v in arrays.items()}
+            np.savez(f, **shaped, A=np.asarray(plant.system.A), B=np.asarray(plant.system.B),
+                     D=np.asarray(plant.system.D), q=weights["q"], p=weights["p"],
+                     s=weights["s"], dt=dt, method=args.method, horizon=args.horizon,
+                     metadata=json.dumps(meta))
+        with open(files.stage("metadata.json"), "w") as f:
+            json.dump(meta, f, indent=2)
+        end = int(arrays["length"][0])  # the first path, without its padding
+        first = type(point)(*(a[0, :end] for a in point))
+        preview = plot_preview(first, arrays["t"][:end], flat[0, :end],
+                               files.stage("preview.png"), names=names, units=plant.units,
+                               title=title)
+        plot_overview(shared["t"], res["y"], flat, files.stage("overview.png"),
+                      title="LQT (solid) and references (dashed)")
+    write_s = time.perf_counter() - start
+    summary = {
+        "source": inputs.source.get("path") or inputs.source["format"],
+        "references": n_refs, "samples": samples, "axes": p, "axis_names": inputs.axes,
+        "dt": dt, "plant": plant.name, "method": args.method, "horizon": args.horizon,
+        **{k: v.tolist() for k, v in weights.items()},
+        "read_seconds": round(read_s, 3), "solve_seconds_incl_compile": round(solve_s, 3),
+        "write_seconds": round(write_s, 3),
+        "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
+        "peak_control": float(np.abs(res["u"]).max()),
+        **({"limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
+            "infeasible_paths": [inputs.path_ids[i] for i in np.flatnonzero(~res["feasible"])],
+            "max_violation": float(res["violation"].max())} if "feasible" in res else {}),
+        "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
+        "preview_shows": preview, "exports": exports,
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start):
+    """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run."""
+    from lqtjax import batch as lqt_batch
+
+    samples = flat.shape[1]
+    mask = inputs.mask.reshape(-1, samples)
+    length = inputs.length.reshape(-1)
+    extras = (mask, length) if x0 is None else (mask, length, x0)
+
+    def solve_chunk(refs, mask_c, length_c, *x0_c):  # refs: sharded over the local devices
+        res = dict(solver.solve_chunk(refs, *x0_c))
+        return {**res, **solver.shared(), "reference": np.asarray(refs),
+                "mask": np.asarray(mask_c), "length": np.asarray(length_c)}
+
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = lqt_batch.run_chunks(
+        solve_chunk, flat, out, chunk_size=plan.chunk_size, metadata=meta, extras=extras,
+        shared=("t", "G"), progress=not args.no_progress, shard=True,
+        resume=not args.no_resume)
+    solve_s = time.perf_counter() - start
+    with AtomicFiles(out) as files:
+        with open(files.stage("metadata.json"), "w") as f:
+            json.dump(meta, f, indent=2)
+    summary = {
+        "source": inputs.source.get("path") or inputs.source["format"],
+        "references": int(flat.shape[0]), "samples": samples, "chunked": True,
+        "chunk_size": plan.chunk_size, "chunks": plan.n_chunks,
+        "complete": bool(getattr(manifest, "complete", True)),
+        "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
+        "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
+    }
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def add_parser(sub) -> None:
+    """Add the ``generate`` subcommand to the ``argparse`` subparsers ``sub``."""
+    gen = sub.add_parser("generate", help="solve a batch of references and write trajectories")
+    gen.add_argument("--input", type=Path, default=None,
+                     help="waypoints (.csv, .json or .npz with columns path_id, t, coordinates"
+                          "...) or dense references (.npz with 'reference' (..., N+1, p), "
+                          "optional 'dt', 'x0'); default: the built-in §5 batch")
+    gen.add_argument("--out", default="results", help="output folder (default: results)")
+    gen.add_argument("--dt", type=float, default=None, help=f"sample period [s] ({DEFAULT_DT})")
+    gen.add_argument("--speed", type=float, default=None,
+                     help="time waypoints without a 't' column by their path length at this "
+                          "speed [units/s]")
+    gen.add_argument("--dwell", type=float, default=0.0,
+                     help="stay this long [s] at every waypoint after the first (0; a 'dwell' "
+                          "column sets it per waypoint)")
+    gen.add_argument("--hold", type=float, default=0.0,
+                     help="hold the last points this long [s] after the longest path ends (0)")
+    gen.add_argument("--plant", default="double",
+                     help="double (double integrator per axis, default), triple (jerk input: "
+                          "continuous acceleration), hydraulic (the §6 servo per axis) or a "
+                          "path to an .npz with A, B, D")
+    gen.add_argument("--unit", default="m", help="unit of the positions, e.g. m or rad (m)")
+    gen.add_argument("--q", default="1e4", help="tracking weight, one or one per output, e.g. "
+                                                "1e4,1e4,5e3 (1e4)")
+    gen.add_argument("--p", default="1", help="control weight, one or one per input (1)")
+    gen.add_argument("--s", default="0", help="terminal weight, one or one per output (0)")
+    gen.add_argument("--format", default="npz",
+                     help="outputs besides trajectories.npz, comma separated: csv, json "
+                          "(paths/<id>.csv|json per path), ros (ros/<id>.csv: time_from_start, "
+                          "positions, velocities, accelerations) (npz)")
+    gen.add_argument("--method", choices=("continuous", "discrete"), default="continuous")
+    gen.add_argument("--horizon", choices=("finite", "infinite", "infinite_paper"),
+                     default="finite")
+    gen.add_argument("--x64", action="store_true", help="solve in float64")
+    budget = default_memory_budget()
+    gen.add_argument("--max-memory", type=parse_size, default=budget, metavar="SIZE",
+                     help="memory budget of one solve, e.g. 8G or 'none'; a larger batch is "
+                          "solved in chunks that fit (default: a quarter of physical memory, "
+                          f"{_size(budget)})")
+    for name, what in (("vmax", "velocity"), ("amax", "acceleration"), ("jmax", "jerk")):
+        gen.add_argument(f"--{name}", default=None, metavar="LIMIT",
+                         help=f"hard {what} limit, one or one per axis, e.g. 1,1,0.5 (needs "
+                              "--method discrete; jerk needs --plant triple)")
+    gen.add_argument("--umax", default=None, metavar="LIMIT",
+                     help="hard limit on the input, one or one per input (--method discrete)")
+    gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
+                     help="solve in chunks of B references under OUT/chunks with a manifest, "
+                          "resumable (default: chunks only when the batch exceeds --max-memory)")
+    gen.add_argument("--no-resume", action="store_true",
+                     help="with chunks: start afresh instead of keeping finished chunks")
+    gen.add_argument("--no-progress", action="store_true", help="no progress bar")
+    gen.set_defaults(func=_generate)

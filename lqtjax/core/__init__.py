@@ -1,0 +1,14 @@
+"""The solver core: the LQ tracking problem (10)-(12) and its solution (13)-(19), nothing else.
+
+Owns the plant container (:mod:`~lqtjax.core.system`), the weights, the two discretisation
+*schemes* (continuous exact / discrete ZOH, :mod:`~lqtjax.core.schemes`), the *strategies* that
+run the recursions (sequential, blocked, parallel: :mod:`~lqtjax.core.strategies`; the Pallas
+kernels: :mod:`~lqtjax.core.fused`), the backward Riccati pass (15)-(16)
+(:mod:`~lqtjax.core.riccati`), the adjoint (17)-(18) (:mod:`~lqtjax.core.adjoint`), the forward
+pass (19) (:mod:`~lqtjax.core.forward`), the algebraic Riccati equations
+(:mod:`~lqtjax.core.are`), input validation and the one-call entry point
+(:mod:`~lqtjax.core.solve`).
+
+May import: jax and numpy only (and ``jax.experimental.pallas`` in :mod:`~lqtjax.core.fused`).
+It knows no plant kind, path, file format, plot or MuJoCo; everything else in lqtjax imports it.
+"""
