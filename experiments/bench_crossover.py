@@ -3,8 +3,8 @@
 For every ``(B, N)`` of a grid, each strategy solves the benchmark problem of
 ``experiments/bench_solve.py`` (random waypoint paths, double integrator, q = 1e4, p = 1,
 float32, u only) inside the caller's ``jax.jit``; the table gives the median run time after
-compilation, the compile time, and the fastest strategy. ``lqtjax.core.strategies.choose("auto")``
-encodes the crossovers measured here (README, "Strategies").
+compilation, the compile time, and the fastest strategy. ``lqtjax.core.solve.choose("auto")``
+encodes the crossovers measured here (experiments/README.md, "bench_crossover.py").
 
 Usage::
 

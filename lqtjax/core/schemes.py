@@ -48,6 +48,10 @@ from lqtjax.core.weights import Weights
 # reliability issue's example): the relative error in u stays below 7e-10 in float64 up to 6 (5.6e-8
 # at 8) and below 6e-5 in float32 up to 3 (2.7e-4 at 4, 7e-3 at 5).
 CONTINUOUS_RHO_DT_MAX = {8: 6.0, 4: 3.0}
+# Relative slack of that decision: rho(H) is computed from the inputs as given (rounded to their
+# dtype), so a problem built to sit exactly at the bound can come out a rounding above it; within
+# this share of the bound it is admitted (the bound itself is a measured threshold, two digits).
+CONTINUOUS_RHO_DT_RTOL = 1e-5
 
 
 class Element(NamedTuple):

@@ -32,7 +32,7 @@ import numpy as np
 
 from lqtjax.core import are
 from lqtjax.core.dtypes import check_dtype, result_dtype  # noqa: F401 (re-exported)
-from lqtjax.core.schemes import CONTINUOUS_RHO_DT_MAX
+from lqtjax.core.schemes import CONTINUOUS_RHO_DT_MAX, CONTINUOUS_RHO_DT_RTOL
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights
 
@@ -323,7 +323,7 @@ def check_values(system, W: Weights, reference, x0, dt: float, method: str, hori
         H = np.block([[A, -B @ np.linalg.solve(P, B.T)], [-Qx, -A.T]])
         rho = float(np.max(np.abs(np.linalg.eigvals(H.astype(np.float64)))))
         bound = CONTINUOUS_RHO_DT_MAX[np.dtype(A.dtype).itemsize]
-        if rho * dt > bound:
+        if rho * dt > bound * (1.0 + CONTINUOUS_RHO_DT_RTOL):  # a rounding above is admitted
             raise ValueError(
                 f"dt={dt} is too large for method='continuous' in {np.dtype(A.dtype).name}: the "
                 f"fastest mode of the Hamiltonian is {rho:.4g} rad/s, and the exact step is "

@@ -4,8 +4,8 @@
   the linear models; ``run(out_dir) -> metrics``.
 * :mod:`lqtjax.paper.mjx` -- the same experiments on MuJoCo (MJX) arms; needs ``mujoco-mjx``.
 
-The study modules are imported only when run (the MJX one imports mujoco). :func:`add_parser`
-and :func:`run_command` are the ``reproduce`` subcommand of :mod:`lqtjax.cli`.
+The study modules are imported only when run (the MJX one imports mujoco). The ``reproduce``
+subcommand (:mod:`lqtjax.cli.reproduce`) calls :func:`run_studies`.
 """
 
 from __future__ import annotations

@@ -265,6 +265,16 @@ def test_accuracy_vs_rho_dt(plant3):
             solve(scaled(plant3, 1.01 * bound[size]), DT3, dtype)
 
 
+@pytest.mark.parametrize("dtype, size", [(jnp.float64, 8), (jnp.float32, 4)])
+def test_rho_dt_bound_has_a_stated_tolerance(plant3, dtype, size):
+    """At the bound, and a rounding above it, lqt.solve admits; past the slack it refuses."""
+    bound, rtol = schemes.CONTINUOUS_RHO_DT_MAX[size], schemes.CONTINUOUS_RHO_DT_RTOL
+    for s in (bound, bound * (1 + 1e-3 * rtol), bound * (1 + 0.5 * rtol)):
+        assert np.isfinite(np.asarray(solve(scaled(plant3, s), DT3, dtype).u)).all()
+    with pytest.raises(ValueError, match="too large for method='continuous'"):
+        solve(scaled(plant3, bound * (1 + 2 * rtol)), DT3, dtype)
+
+
 # --- (d) infinite horizons with a held reference ---------------------------------------------
 
 HELD_N, HELD_DT, HELD_R = 400, 0.05, 0.7
