@@ -19,7 +19,6 @@ were and no temporaries. Exit codes: 0 success, 2 bad input or other error (a on
 from __future__ import annotations
 
 import argparse
-import contextlib
 import sys
 
 from lqtjax import __version__
@@ -46,15 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Console entry point ``lqtjax``: 0 on success, 2 on an error (one line on stderr).
 
-    ``generate`` exits 130 on SIGINT and 143 on SIGTERM, with one line on stderr, at once and
-    without its temporary files (:func:`lqtjax.files.atomic.exit_on_signals`); ``reproduce`` exits
-    130 on
-    a ``KeyboardInterrupt``.
+    Every subcommand exits 130 on SIGINT and 143 on SIGTERM, with one line on stderr, at once
+    (also while XLA computes) and without its temporary files
+    (:func:`lqtjax.files.atomic.exit_on_signals`).
     """
     args = build_parser().parse_args(argv)
     prog = f"lqtjax {args.command}"
-    guard = exit_on_signals(prog) if args.command == "generate" else contextlib.nullcontext()
-    with guard:
+    with exit_on_signals(prog):
         try:
             return args.func(args)
         except KeyboardInterrupt:
