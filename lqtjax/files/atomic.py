@@ -10,8 +10,11 @@ Signals: inside :func:`exit_on_signals`, SIGINT and SIGTERM remove every staged 
 print one line and exit at once with 130 / 143 (``os._exit``). The handler does not raise an
 exception: one raised from a signal handler can land in a garbage-collector callback of JAX and be
 ignored (the run then goes on), and unwinding while XLA still computes in its threads can crash
-the interpreter on exit. The renames that publish the files, and the book-keeping, defer a signal
-until they are done, so a signal never splits them.
+the interpreter on exit, or hang it: the interpreter's exit waits for XLA's threads. A Python
+signal handler only runs when the main thread is back in the interpreter, not while it waits
+inside XLA, so a watchdog thread, woken through ``signal.set_wakeup_fd``, exits too. The renames
+that publish the files, and the book-keeping, defer a signal until they are done, so a signal
+never splits them.
 
 Files are published with mode ``0o666 & ~umask`` (0644 under the usual umask 022), like ``open``,
 not the 0600 of :func:`tempfile.mkstemp`.
@@ -33,6 +36,7 @@ import numpy as np
 _live: list[AtomicFiles] = []  # staged and not yet published or discarded
 _critical = 0  # > 0 while _live or the files are changed: a signal waits for the end
 _pending: tuple[int, str] | None = None  # (exit code, message) of a signal that waited
+_lock = threading.RLock()  # held through a deferred block, and by a signal's exit
 
 
 def umask() -> int:
@@ -53,13 +57,14 @@ def umask() -> int:
 @contextlib.contextmanager
 def _signals_deferred():
     global _critical
-    _critical += 1
-    try:
-        yield
-    finally:
-        _critical -= 1
-        if _critical == 0 and _pending is not None:
-            _exit(*_pending)
+    with _lock:  # the watchdog thread's exit waits for the block's end
+        _critical += 1
+        try:
+            yield
+        finally:
+            _critical -= 1
+            if _critical == 0 and _pending is not None:
+                _exit(*_pending)
 
 
 def signals_deferred():
@@ -93,18 +98,42 @@ def exit_on_signals(prog: str):
              signal.SIGTERM: (143, f"{prog}: terminated")}
 
     def handler(signum, frame):
-        global _pending
-        if _critical:
-            _pending = exits[signum]
-        else:
-            _exit(*exits[signum])
+        _on_signal(*exits[signum])
 
     previous = {signum: signal.signal(signum, handler) for signum in exits}
+    # Python's C-level handler writes the signal number to the wakeup fd at once, also while
+    # the main thread waits inside XLA and the handler above cannot run.
+    read_fd, write_fd = os.pipe()
+    os.set_blocking(write_fd, False)
+    previous_fd = signal.set_wakeup_fd(write_fd, warn_on_full_buffer=False)
+    threading.Thread(target=_watchdog, args=(read_fd, exits), name="lqtjax-signals",
+                     daemon=True).start()
     try:
         yield
     finally:
+        signal.set_wakeup_fd(previous_fd)
         for signum, old in previous.items():
             signal.signal(signum, old)
+        os.close(write_fd)  # the watchdog reads the end of the pipe and stops
+
+
+def _on_signal(code: int, message: str) -> None:
+    global _pending
+    with _lock:  # the main thread's handler and the watchdog: the first one exits
+        if _critical:
+            _pending = (code, message)
+        else:
+            _exit(code, message)
+
+
+def _watchdog(read_fd: int, exits: dict) -> None:
+    """Exit on a signal number read from ``read_fd`` (the wakeup fd's pipe) until its end."""
+    try:
+        while data := os.read(read_fd, 1):
+            if data[0] in exits:
+                _on_signal(*exits[data[0]])
+    finally:
+        os.close(read_fd)
 
 
 class AtomicFiles:
