@@ -8,6 +8,10 @@ _FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 if _FLAG not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
 
+# see lqtjax/core/xla_flags.py: a one-thread intra-op pool, so that jaxlib's batched LAPACK
+# kernels cannot deadlock (set here too, in case anything starts the backend before lqtjax)
+os.environ.setdefault("PJRT_NPROC", "1")
+
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)

@@ -14,7 +14,7 @@ if not os.environ.get("LQTJAX_KEEP_XLA_FLAGS") and _FLAG not in os.environ.get("
 # kernels (lapack_*_ffi) split a batch worth more than about 2e5 flops into chunks on XLA's
 # intra-op thread pool and wait for them (ParallelBatchMap -> BlockingCounter::Wait) inside the
 # pool thread they run on. When XLA runs as many such kernels at once as the pool has threads
-# (one per core: on 2 cores, the two independent batched solves of lqtjax.maps.step_maps and
+# (one per core: on 2 cores, the two independent batched solves of lqtjax.core.step_maps and
 # the scheme's gains), no thread is left to run the chunks and the process hangs at 0 % CPU
 # (`lqtjax tune` of a 3-joint arm, 4 runs of 4). With a one-thread pool the kernels run their
 # batch inline (num_threads <= 1: one chunk), so it cannot happen. Upstream dropped the fan-out
