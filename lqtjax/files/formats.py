@@ -296,13 +296,24 @@ def ros_table(t, position, velocity, acceleration, axes) -> dict[str, np.ndarray
     return cols
 
 
+def _text(column: np.ndarray) -> list[str]:
+    """Each value as the shortest text that reads back to it exactly in the column's own dtype
+    (``0.005`` for a float32 0.005, not its 17-digit float64 expansion); integers as integers."""
+    a = np.asarray(column)
+    if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+        a = a.astype(np.float64)
+    if a.dtype.itemsize < 4 and np.issubdtype(a.dtype, np.floating):
+        a = a.astype(np.float32)
+    return [str(v) for v in a]  # numpy >= 2: str of a scalar is its shortest round-trip repr
+
+
 def write_csv(f, columns: dict[str, np.ndarray]) -> None:
-    """Write ``{name: (K,) values}`` as CSV (header, then floats with 17 significant digits:
-    float64 read back exactly) to text ``f``."""
+    """Write ``{name: (K,) values}`` as CSV to text ``f``: a header, then each value in the
+    shortest form that reads back exactly in its column's dtype (float32 or float64)."""
     names = list(columns)
-    data = np.column_stack([np.asarray(columns[c], np.float64) for c in names])
+    texts = [_text(columns[c]) for c in names]
     f.write(",".join(names) + "\n")
-    np.savetxt(f, data, fmt="%.17g", delimiter=",")
+    f.writelines(",".join(row) + "\n" for row in zip(*texts, strict=True))
 
 
 def read_table_csv(path) -> dict[str, np.ndarray]:

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 from jax.typing import ArrayLike
 
+from lqtjax.files.atomic import umask
+
 _STYLES = ("-", "--", "-.", ":")
 
 
@@ -36,13 +38,15 @@ def figure(nrows: int = 1, figsize=(6.0, 4.5), sharex: bool = True):
 
 
 def save(fig, path) -> Path:
-    """Write ``fig`` as PNG to ``path`` atomically; return the path."""
+    """Write ``fig`` as PNG to ``path`` atomically, with the mode of an ordinary file under the
+    process umask (0644 under 022); return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
             fig.savefig(f, format="png", dpi=120)
+        os.chmod(tmp, 0o666 & ~umask())  # as an ordinary file would be (mkstemp makes 0600)
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -125,3 +125,20 @@ def test_csv_table_round_trip_and_ros_columns(tmp_path):
 def test_example_is_packaged_and_readable():
     table = formats.read_csv(formats.example_waypoints())
     assert len(table.paths) == 3 and table.axes == ["x", "y"] and table.timed
+
+
+def test_csv_values_are_shortest_and_exact_per_dtype(tmp_path):
+    """Text exports print the shortest form that reads back exactly in the column's dtype."""
+    rng = np.random.default_rng(3)
+    x32 = rng.standard_normal(50).astype(np.float32)
+    x64 = rng.standard_normal(50)
+    path = tmp_path / "t.csv"
+    with open(path, "w") as f:
+        formats.write_csv(f, {"a": x32, "b": x64, "c": np.float32([0.005] * 50)})
+    rows = path.read_text().splitlines()
+    assert rows[1].split(",")[2] == "0.005"  # not 0.004999999888241291
+    back = formats.read_table_csv(path)
+    np.testing.assert_array_equal(back["a"].astype(np.float32), x32)
+    np.testing.assert_array_equal(back["b"], x64)
+    width32 = max(len(v) for r in rows[1:] for v in r.split(",")[:1])
+    assert width32 <= 15  # a float32 needs at most 9 significant digits (+ sign, point, exponent)
