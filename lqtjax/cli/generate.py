@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -193,6 +194,8 @@ def _generate(args) -> int:
                          f"{args.format!r}")
     start = time.perf_counter()
     inputs = read_inputs(args)
+    for warning in inputs.source.get("warnings", []):  # also in the summary and metadata.json
+        print(f"lqtjax generate: warning: {warning}", file=sys.stderr)
     reference, dt = inputs.reference, inputs.dt
     *batch, samples, p = reference.shape
     import jax
@@ -271,6 +274,7 @@ def _generate(args) -> int:
     write_s = time.perf_counter() - start
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
+        "warnings": inputs.source.get("warnings", []),
         "references": n_refs, "samples": samples, "axes": p, "axis_names": inputs.axes,
         "dt": dt, "plant": plant.name, "method": args.method, "horizon": args.horizon,
         **{k: v.tolist() for k, v in weights.items()},
@@ -313,6 +317,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
             json.dump(meta, f, indent=2)
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
+        "warnings": inputs.source.get("warnings", []),
         "references": int(flat.shape[0]), "samples": samples, "chunked": True,
         "chunk_size": plan.chunk_size, "chunks": plan.n_chunks,
         "complete": bool(getattr(manifest, "complete", True)),

@@ -159,6 +159,37 @@ class Inputs(NamedTuple):
     source: dict
 
 
+def waypoint_warnings(table, dt: float, *, speed=None, dwell: float = 0.0) -> list[str]:
+    """What is legal but suspicious in a waypoint table: a path of one waypoint (a typo in a
+    ``path_id``?), rows of a path interleaved with another's, and a sample period longer than
+    the shortest interval between two waypoints (the sampled reference may skip a waypoint)."""
+    from lqtjax.paths import waypoints
+
+    out = []
+    rows = table.rows or tuple(() for _ in table.paths)
+    for pid, path, labels in zip(table.path_ids, table.paths, rows, strict=True):
+        if len(path.points) == 1:
+            where = f" ({labels[0]})" if labels else ""
+            out.append(f"path {pid!r} has a single waypoint{where}: it is held in place for the "
+                       "whole horizon; a typo in its path_id?")
+    for pid, label, previous in table.interleaved:
+        out.append(f"the rows of path {pid!r} are interleaved with other paths ({label} follows "
+                   f"path {previous!r}): paths are grouped by path_id in order of first "
+                   "appearance; check the file's row order")
+    gaps = []
+    for pid, path in zip(table.path_ids, table.paths, strict=True):
+        times, _ = waypoints.knots(path, speed=speed, dwell=dwell)
+        d = np.diff(times)
+        if np.any(d > 0):
+            gaps.append((float(d[d > 0].min()), pid))
+    if gaps and dt > min(gaps)[0] * (1 + 1e-9):
+        gap, pid = min(gaps)
+        out.append(f"--dt {dt:g} is longer than the shortest interval between waypoints "
+                   f"({gap:g} s, path {pid!r}): the sampled reference may skip a waypoint; "
+                   f"use --dt <= {gap:g}")
+    return out
+
+
 def _waypoint_inputs(path: Path, suffix: str, args, data=None) -> Inputs:
     from lqtjax.files import formats
     from lqtjax.paths import waypoints
@@ -177,7 +208,8 @@ def _waypoint_inputs(path: Path, suffix: str, args, data=None) -> Inputs:
     source = {"path": str(path), "format": suffix.lstrip(".") + " waypoints", "paths":
               len(table.paths), "waypoints": sum(len(p.points) for p in table.paths),
               "timing": "time stamps" if table.timed else f"speed {args.speed:g}",
-              "dwell": args.dwell, "hold": args.hold}
+              "dwell": args.dwell, "hold": args.hold,
+              "warnings": waypoint_warnings(table, dt, speed=args.speed, dwell=args.dwell)}
     return Inputs(batch.reference, batch.mask, batch.length, dt, None, table.path_ids,
                   table.axes, source)
 

@@ -43,12 +43,17 @@ class WaypointTable(NamedTuple):
         axes: ``p`` coordinate names.
         paths: ``B`` :class:`lqtjax.paths.waypoints.WaypointPath`.
         timed: whether the file has time stamps (a ``t`` column).
+        interleaved: ``(path_id, row, previous path_id)`` for each path whose rows are not
+            contiguous: the first of its rows that comes after another path's rows.
+        rows: per path, the row labels of its waypoints (for messages).
     """
 
     path_ids: list[str]
     axes: list[str]
     paths: list[WaypointPath]
     timed: bool
+    interleaved: tuple = ()
+    rows: tuple = ()
 
 
 def example_waypoints() -> Path:
@@ -100,6 +105,7 @@ def _table(file: str, rows, columns: list[str], row_name) -> WaypointTable:
     axes = [c for c in columns if c not in RESERVED]
     timed, dwelled = "t" in columns, "dwell" in columns
     groups: dict[str, list] = {}
+    interleaved, last = {}, None
     for label, row in rows:
         at = f"{file}: {row_name} {label}"
         values = [_number(row[c], f"{at}, column {c!r}") for c in axes]
@@ -112,6 +118,9 @@ def _table(file: str, rows, columns: list[str], row_name) -> WaypointTable:
         pid = str(row["path_id"]).strip()
         if not pid:
             raise ValueError(f"{at}, column 'path_id': empty")
+        if pid in groups and pid != last and pid not in interleaved:
+            interleaved[pid] = (pid, f"{row_name} {label}", last)
+        last = pid
         group = groups.setdefault(pid, [])
         if timed and group and t <= group[-1][1]:
             raise ValueError(f"{at}, column 't': time stamps of path {pid!r} must increase, got "
@@ -125,7 +134,8 @@ def _table(file: str, rows, columns: list[str], row_name) -> WaypointTable:
         t = np.array([g[1] for g in group]) if timed else None
         d = np.array([g[2] for g in group]) if dwelled else None
         paths.append(WaypointPath(points, t, d))
-    return WaypointTable(list(groups), axes, paths, timed)
+    rows_of = tuple(tuple(f"{row_name} {g[0]}" for g in group) for group in groups.values())
+    return WaypointTable(list(groups), axes, paths, timed, tuple(interleaved.values()), rows_of)
 
 
 def read_csv(path) -> WaypointTable:

@@ -496,3 +496,39 @@ def test_hard_limits_from_the_command_line(tmp_path, capsys):
     G = got["G"]
     np.testing.assert_allclose(got["f"] + np.einsum("kmn,bkn->bkm", G, got["x"]), got["u"],
                                atol=1e-5)
+
+
+SUSPICIOUS = """path_id,t,x,y
+a,0,0,0
+a,0.5,1,0
+b,0,1,1
+a,1.0,0.5,0.5
+c,0,0,0
+c,0.3,0.2,0
+c,1.0,0.4,0
+"""
+
+
+def test_suspicious_waypoints_warn(tmp_path, capsys):
+    """A single-waypoint path, interleaved rows and --dt longer than a waypoint interval are
+    legal but suspicious: each gets a warning on stderr, in the summary and in metadata.json."""
+    path, out = tmp_path / "w.csv", tmp_path / "out"
+    path.write_text(SUSPICIOUS)
+    assert cli.main(["generate", "--input", str(path), "--out", str(out), "--dt", "0.4",
+                     "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    warned = [line for line in captured.err.splitlines() if "warning:" in line]
+    assert len(warned) == 3, captured.err
+    assert "path 'b' has a single waypoint (row 4)" in warned[0]
+    assert "rows of path 'a' are interleaved with other paths (row 5 follows path 'b')" in warned[1]
+    assert "--dt 0.4 is longer than the shortest interval between waypoints (0.3 s, path 'c')" \
+        in warned[2]
+    summary = json.loads(captured.out)
+    assert summary["warnings"] == [w.split("warning: ", 1)[1] for w in warned]
+    meta = json.loads((out / "metadata.json").read_text())
+    assert json.dumps(meta).count("single waypoint") == 1
+
+
+def test_ordinary_waypoints_do_not_warn(example_run):
+    out, _ = example_run
+    assert json.loads((out / "metadata.json").read_text())["input"]["warnings"] == []
