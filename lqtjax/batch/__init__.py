@@ -23,7 +23,7 @@ Layout of ``out_dir``::
     manifest.json                 # or manifest.{k}-of-{K}.json, one per process (multi-host)
     chunks/chunk_00000.npz        # results of references [0, chunk_size), trimmed
     chunks/chunk_00001.npz        # ...
-    .manifest.json.lock           # an advisory lock: one writer per manifest
+    .manifest.json.lock           # an advisory lock while a run writes (removed at its end)
 
 Several hosts (``jax.distributed``): call ``jax.distributed.initialize()`` yourself (lqtjax has
 no scheduler of its own), then run the same :func:`run_chunks` in every process with one shared

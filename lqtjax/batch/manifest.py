@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -163,21 +164,37 @@ def read_manifest(out_dir) -> Manifest:
 
 @contextlib.contextmanager
 def lock(out_dir: Path, manifest_name: str):
-    """An advisory lock: a second writer of the same manifest is refused, not interleaved."""
+    """An advisory lock: a second writer of the same manifest is refused, not interleaved.
+
+    The lock file ``.{manifest_name}.lock`` is removed when the run ends (while still locked);
+    a writer that opened it just before is refused by the inode check, never let in on a
+    removed file.
+    """
     try:
         import fcntl
     except ImportError:  # not POSIX: no lock
         yield
         return
     path = out_dir / f".{manifest_name}.lock"
+    busy = (f"{out_dir}: another run is writing {manifest_name} (locked); wait for it or use a "
+            "new out_dir")
     with open(path, "a") as f:
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
-            raise ValueError(f"{out_dir}: another run is writing {manifest_name} (locked); wait "
-                             "for it or use a new out_dir") from None
+            raise ValueError(busy) from None
         try:
-            yield
+            try:
+                same = os.stat(path).st_ino == os.fstat(f.fileno()).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the file we locked was removed by the run that just ended
+                raise ValueError(busy)
+            try:
+                yield
+            finally:
+                with contextlib.suppress(FileNotFoundError):
+                    path.unlink()
         finally:
             fcntl.flock(f, fcntl.LOCK_UN)
 

@@ -153,6 +153,7 @@ def test_chunked_solve_matches_the_oracle(tmp_path):
     assert manifest["chunk_size"] == 5 and manifest["references"]["shape"] == [11, N + 1, 2]
     assert [c["stop"] for c in manifest["chunks"]] == [5, 10, 11]
     assert manifest["metadata"] == meta and _no_temporaries(tmp_path)
+    assert sorted(os.listdir(tmp_path / "out")) == ["chunks", "manifest.json"]  # no lock left
 
 
 def test_digest_mismatch_refuses_and_no_resume_starts_afresh(tmp_path):
@@ -306,14 +307,15 @@ CHILD = textwrap.dedent("""
 
 
 def _env(**extra):
-    return {**os.environ, "PYTHONPATH": str(ROOT), "JAX_PLATFORMS": "cpu", **extra}
+    path = os.pathsep.join([str(ROOT), str(ROOT / "tests")])  # the library, tests/oracles.py
+    return {**os.environ, "PYTHONPATH": path, "JAX_PLATFORMS": "cpu", **extra}
 
 
 def test_interrupted_run_resumes_without_recomputing(tmp_path):
     """Ctrl-C after the first chunk: exit 130, no temporaries; the resumed run computes only
     the rest, keeps chunk 0's file, and equals an uninterrupted run exactly."""
     script, out, flag = tmp_path / "child.py", tmp_path / "out", tmp_path / "waiting"
-    script.write_text(CHILD.format(tests=str(ROOT / "tests")))
+    script.write_text(CHILD.format(tests=str(ROOT / "tests" / "batch")))
     child = subprocess.Popen([sys.executable, str(script), str(out), str(flag)], cwd=ROOT,
                              env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
@@ -391,7 +393,7 @@ def test_sharded_equals_unsharded_on_four_cpu_devices(tmp_path):
     """lqt.solve with the batch sharded over 4 CPU devices (in a subprocess, which runs while
     this process solves the same batch unsharded) equals the unsharded solve to 1e-12."""
     script, results = tmp_path / "sharded.py", tmp_path / "sharded.npz"
-    script.write_text(SHARDED.format(tests=str(ROOT / "tests")))
+    script.write_text(SHARDED.format(tests=str(ROOT / "tests" / "batch")))
     flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=4")
     child = subprocess.Popen([sys.executable, str(script), str(tmp_path / "out"), str(results)],
                              cwd=ROOT, env=_env(XLA_FLAGS=flags.strip()),
