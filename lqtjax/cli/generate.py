@@ -7,6 +7,7 @@ the files through :mod:`lqtjax.files`.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -180,6 +181,52 @@ def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, i
     return written
 
 
+def _earlier_run(out: Path) -> bool:
+    """Whether ``out`` holds the outputs of an earlier ``lqtjax generate`` (its metadata.json)."""
+    try:
+        meta = json.loads((out / "metadata.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and "input" in meta and "plant" in meta
+
+
+def remove_stale(out: Path, keep: dict[str, set[str]], *, chunked: bool) -> list[str]:
+    """Remove what an earlier run left in ``out`` that this run did not write; returns the
+    names removed (relative to ``out``).
+
+    ``keep`` maps the export folders (``paths``, ``ros``) to the file names this run wrote
+    there. Only lqtjax's own outputs are touched: the per-path files (``*.csv``, ``*.json``) of
+    ``paths/`` and ``ros/``, a chunked run's ``chunks/chunk_*.npz`` and ``manifest.json``, and,
+    after a chunked run, the one-piece files (``trajectories.npz`` and the PNGs).
+    """
+    removed = []
+
+    def rm(path: Path):
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+            removed.append(str(path.relative_to(out)))
+
+    for folder in ("paths", "ros"):
+        if (out / folder).is_dir():
+            for f in sorted((out / folder).iterdir()):
+                if f.is_file() and f.suffix in (".csv", ".json") and f.name not in keep.get(
+                        folder, set()):
+                    rm(f)
+            with contextlib.suppress(OSError):
+                (out / folder).rmdir()  # only if empty
+    if chunked:
+        for name in ("trajectories.npz", "preview.png", "overview.png"):
+            rm(out / name)
+    else:
+        if (out / "chunks").is_dir():
+            for f in sorted((out / "chunks").glob("chunk_*.npz")):
+                rm(f)
+            with contextlib.suppress(OSError):
+                (out / "chunks").rmdir()
+        rm(out / "manifest.json")
+    return removed
+
+
 def _generate(args) -> int:
     # everything that can be checked is checked before solving, and nothing is written before
     # the solve and the summary have succeeded
@@ -188,6 +235,7 @@ def _generate(args) -> int:
     _check_options(args)
     out = Path(args.out)
     check_out(out)
+    earlier = _earlier_run(out)  # its leftovers are removed once this run's files are in place
     wanted = [f.strip() for f in args.format.split(",")]
     if not set(wanted) <= set(EXPORTS):
         raise ValueError(f"--format must be a comma-separated list of {EXPORTS}, got "
@@ -288,6 +336,12 @@ def _generate(args) -> int:
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
         "preview_shows": preview, "exports": exports,
     }
+    if earlier:
+        names = _safe_names(inputs.path_ids)
+        keep = {"paths": {n + s for n in names for f, s in (("csv", ".csv"), ("json", ".json"))
+                          if f in wanted},
+                "ros": {n + ".csv" for n in names} if "ros" in wanted else set()}
+        summary["removed_from_earlier_run"] = remove_stale(out, keep, chunked=False)
     print(json.dumps(summary, indent=2))
     return 0
 
@@ -296,6 +350,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
     """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run."""
     from lqtjax import batch as lqt_batch
 
+    earlier = _earlier_run(out)
     samples = flat.shape[1]
     mask = inputs.mask.reshape(-1, samples)
     length = inputs.length.reshape(-1)
@@ -324,6 +379,8 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
         "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
     }
+    if earlier:
+        summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True)
     print(json.dumps(summary, indent=2))
     return 0
 

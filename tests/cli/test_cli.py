@@ -532,3 +532,30 @@ def test_suspicious_waypoints_warn(tmp_path, capsys):
 def test_ordinary_waypoints_do_not_warn(example_run):
     out, _ = example_run
     assert json.loads((out / "metadata.json").read_text())["input"]["warnings"] == []
+
+
+def test_rerun_with_fewer_paths_leaves_exactly_the_last_run(tmp_path, capsys):
+    """A rerun into the same --out with fewer paths and fewer formats removes the earlier run's
+    per-path files and the folder of a format not asked for; a user's own file stays."""
+    three = tmp_path / "three.csv"
+    three.write_text(formats.example_waypoints().read_text())
+    out = tmp_path / "out"
+    assert cli.main(["generate", "--input", str(three), "--out", str(out), "--dt", EXAMPLE_DT,
+                     "--format", "csv,ros", "--no-progress"]) == 0
+    assert len(os.listdir(out / "paths")) == 3 and len(os.listdir(out / "ros")) == 3
+    (out / "notes.txt").write_text("mine")
+    lines = three.read_text().splitlines()
+    first = [lines[0]] + [r for r in lines[1:] if r.split(",")[0] == lines[1].split(",")[0]]
+    one = tmp_path / "one.csv"
+    one.write_text("\n".join(first) + "\n")
+    capsys.readouterr()
+    assert cli.main(["generate", "--input", str(one), "--out", str(out), "--dt", EXAMPLE_DT,
+                     "--format", "csv", "--no-progress"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    pid = lines[1].split(",")[0]
+    assert sorted(os.listdir(out / "paths")) == [f"{pid}.csv"]
+    assert not (out / "ros").exists()
+    assert (out / "notes.txt").read_text() == "mine"
+    assert len(summary["removed_from_earlier_run"]) == 5
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["path_ids"] == [pid]
