@@ -154,6 +154,7 @@ def run_chunks(solve_chunk: Callable[..., Mapping[str, Any]], references, out_di
             _remove_stale_temporaries(out_dir / CHUNKS)
         if old and resume:
             chunk_size, outputs, done = _resumable(out_dir, old, digest, batch, chunk_size,
+                                                   metadata,
                                                    index, count)
         else:
             outputs, done = {}, {}
@@ -176,16 +177,20 @@ def run_chunks(solve_chunk: Callable[..., Mapping[str, Any]], references, out_di
 
 
 def _resumable(out_dir: Path, old: dict, digest: str, batch: int, chunk_size: int,
-               index: int, count: int):
+               metadata: dict, index: int, count: int):
     """``(chunk_size, outputs, {i: entry})`` of the earlier run to resume: its chunk size and
     outputs, and this process's chunks whose files are intact; ``ValueError`` if it cannot be
     resumed."""
     view = merge(out_dir, old)
     if view["digest"] != digest or view["batch"] != batch:
+        before = view.get("metadata") or {}
+        changed = sorted(k for k in set(before) | set(metadata) if before.get(k) != metadata.get(k))
+        what = (f"different settings ({', '.join(changed)} changed)" if changed else
+                "a different input (references or per-reference extras)")
         raise ValueError(
-            f"{out_dir}: holds the results of a different input (digest {view['digest'][:12]}, "
-            f"this input {digest[:12]}): use a new out_dir (--out), or start afresh with "
-            "resume=False (--no-resume)")
+            f"{out_dir}: holds the results of {what} (digest {view['digest'][:12]}, now "
+            f"{digest[:12]}): use a new out_dir (--out), or start afresh with resume=False "
+            "(--no-resume)")
     if view["chunk_size"] > chunk_size:
         raise ValueError(
             f"{out_dir}: was cut into chunks of {view['chunk_size']} references, more than the "

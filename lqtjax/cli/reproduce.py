@@ -9,10 +9,11 @@ from lqtjax.paper import STUDIES, run_studies
 
 def add_parser(sub) -> None:
     """Add the ``reproduce`` subcommand to the ``argparse`` subparsers ``sub``."""
-    rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7 and metrics")
+    rep = sub.add_parser("reproduce", help="reproduce the paper's Figures 1-7, the spline "
+                         "comparison (Figures 8-9) and their metrics")
     rep.add_argument("--out", default="results/paper", help="output folder (results/paper)")
     rep.add_argument("--only", choices=tuple(STUDIES), default=None,
-                     help="run one study: 'paper' (linear models, Figs 1-7) or 'mjx' (MuJoCo "
+                     help="run one study: 'paper' (linear models, Figs 1-9) or 'mjx' (MuJoCo "
                           "arms); default both")
     rep.set_defaults(func=run_command)
 

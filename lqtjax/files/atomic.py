@@ -79,8 +79,8 @@ def _exit(code: int, message: str) -> None:
     _critical, _pending = _critical + 1, None  # a second signal now only waits for os._exit
     for files in list(_live):
         files._discard()
-    with contextlib.suppress(OSError):
-        os.write(2, message.encode() + b"\n")
+    with contextlib.suppress(OSError):  # on a terminal, off a progress bar's unfinished line
+        os.write(2, (b"\n" if os.isatty(2) else b"") + message.encode() + b"\n")
     os._exit(code)
 
 

@@ -161,8 +161,10 @@ def test_digest_mismatch_refuses_and_no_resume_starts_afresh(tmp_path):
     batch.run_chunks(_toy(), refs, tmp_path, chunk_size=5, metadata={"q": 1}, extras=(x0,))
     changed = refs.copy()
     changed[7, 3, 1] += 1e-9
-    for r, meta in ((changed, {"q": 1}), (refs, {"q": 2}), (refs[:-1], {"q": 1})):
-        with pytest.raises(ValueError, match=r"different input.*new out_dir.*resume=False"):
+    for r, meta, what in ((changed, {"q": 1}, r"a different input \(references"),
+                          (refs, {"q": 2}, r"different settings \(q changed\)"),
+                          (refs[:-1], {"q": 1}, "a different input")):
+        with pytest.raises(ValueError, match=what + r".*new out_dir.*resume=False"):
             batch.run_chunks(_toy(), r, tmp_path, chunk_size=5, metadata=meta,
                              extras=(x0[:len(r)],))
     calls = []
