@@ -112,7 +112,8 @@ def build_problem(cfg: dict, path: Path):
         method = _get(cfg, "plant", "method", "continuous", str, path)
         prob = tn.linear_problem(dt=1e-3 if dt is None else float(dt), dof=dof,
                                  u_max=lim["u_max"], extend=0.3, method=method)
-        return prob, {"kind": kind, "dof": dof, "dt": 1e-3 if dt is None else float(dt)}
+        return prob, {"kind": kind, "dof": dof, "dt": 1e-3 if dt is None else float(dt),
+                      "limits": _applied({"u_max": lim["u_max"]}, {})}
     from lqtjax.mjx import plants as mp
 
     model = _get(cfg, "plant", "model", None, str, path)
@@ -132,9 +133,27 @@ def build_problem(cfg: dict, path: Path):
         period = _get(cfg, "plant", "period", 0.01, num, path)
         prob = tn.hydraulic_problem(plant, period=float(period), u_max=lim["u_max"],
                                     pressure_max=lim["pressure_max"], extend=0.3)
+    read = plant.limits._asdict() if plant.limits is not None else {}
+    wanted = ({"tau_max": lim["tau_max"]} if kind == "computed_torque" else
+              {"u_max": lim["u_max"], "pressure_max": lim["pressure_max"]})
     return prob, {"kind": kind, "model": model or ("two_link" if kind == "computed_torque"
                                                    else "hydraulic_arm"),
-                  "dt": plant.dt, "constrained": plant.constrained}
+                  "dt": plant.dt, "constrained": plant.constrained,
+                  "limits": _applied(wanted, {"tau_max": read.get("tau_max")})}
+
+
+def _applied(given: dict, from_model: dict) -> dict:
+    """The limits a run applies, each with where it came from (the config, the model, none)."""
+    out = {}
+    for name, value in given.items():
+        model = from_model.get(name)
+        if value is not None:
+            out[name] = {"value": _tolist(np.asarray(value, float)), "from": "config"}
+        elif model is not None and np.all(np.isfinite(model)):
+            out[name] = {"value": _tolist(np.asarray(model, float)), "from": "model"}
+        else:
+            out[name] = {"value": None, "from": "none"}
+    return out
 
 
 def _default_center(cfg, kind, p):
@@ -266,6 +285,7 @@ def run_tune(config_path, out: str | None = None, *, progress: bool = True) -> d
         "weights": {"Q": _tolist(w.Q), "P": _tolist(w.P), "S": _tolist(w.S), "Kp": _tolist(res.kp)},
         "initial": {"Q": _tolist(np.exp(init.log_q)), "P": _tolist(np.exp(init.log_p)),
                     "Kp": _tolist(None if init.log_kp is None else np.exp(init.log_kp))},
+        "limits": plant.pop("limits"),
         "plant": plant, "references": {"train": int(train.shape[0]), "held_out": int(held),
                                        "samples": int(refs.shape[1]), "axes": p},
         "best_step": int(res.best_step), "best_loss": float(res.best_loss), "mode": res.mode,

@@ -44,6 +44,7 @@ def test_tune_end_to_end(tmp_path, capsys, monkeypatch):
     assert {k: v for k, v in printed.items() if k != "outputs"} == summary
     assert summary["references"] == {"train": 2, "held_out": 1, "samples": 81, "axes": 2}
     assert summary["mode"] == "forward" and summary["steps_run"] == 3
+    assert summary["limits"] == {"u_max": {"value": 8.0, "from": "config"}}  # the limits applied
     hist = json.loads((out / "history.json").read_text())
     with open(out / "history.csv") as f:
         rows = list(csv.DictReader(f))
