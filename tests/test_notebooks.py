@@ -47,6 +47,9 @@ def test_notebook_runs(name, jupyter_path, tmp_path, monkeypatch):
     monkeypatch.setenv("JUPYTER_PATH", str(jupyter_path))
     monkeypatch.setenv("MPLBACKEND", "Agg")
     monkeypatch.setenv("LQTJAX_NOTEBOOK_OUT", str(tmp_path / "results"))
+    # 02 and 03 read it in their first code cell: a few tuning steps on shorter references (the
+    # same cells, compiles and plots; by default a user gets the full run)
+    monkeypatch.setenv("LQTJAX_NOTEBOOK_QUICK", "1")
     monkeypatch.delenv("JAX_ENABLE_X64", raising=False)
     nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
     check = f"import sys\nassert sys.executable == {sys.executable!r}, sys.executable"

@@ -115,10 +115,11 @@ def test_continuous_value_gradient_is_R0_x0_plus_h0():
     system, W = lqt.systems.double_integrator(2), lqt.Weights(1e4, 1.0, 0.0)
     x0 = np.array([0.02, -0.01, 0.3, 0.1])
 
-    def J(x):
-        return float(lqt.solve(system, W, r, dt, x).cost)
-
-    sol = lqt.solve(system, W, r, dt, x0)
-    grad = np.array([(J(x0 + 1e-3 * e) - J(x0 - 1e-3 * e)) / 2e-3 for e in np.eye(4)])
-    want = np.asarray(sol.R[0]) @ x0 + np.asarray(sol.h[0])
+    # one batched solve: x0, then x0 +- 1e-3 e_i (J is quadratic in x0: central differences
+    # are exact to rounding); the batch shares R and each reference's h equals the single one's
+    x0s = np.concatenate([x0[None], x0 + 1e-3 * np.eye(4), x0 - 1e-3 * np.eye(4)])
+    sol = lqt.solve(system, W, np.broadcast_to(r, (len(x0s), *r.shape)), dt, x0s)
+    J = np.asarray(sol.cost)
+    grad = (J[1:5] - J[5:]) / 2e-3
+    want = np.asarray(sol.R[0]) @ x0 + np.asarray(sol.h[0, 0])
     np.testing.assert_allclose(want, grad, rtol=1e-7, atol=1e-7 * np.abs(grad).max())

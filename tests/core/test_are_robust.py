@@ -245,6 +245,7 @@ def test_fallback_path_is_differentiable():
     X = np.asarray(jax.jit(are.solve_discrete_are)(A, B, np.zeros((2, 2)), R))
     np.testing.assert_allclose(X, scipy.linalg.solve_discrete_are(A, B, 0 * A, R), rtol=1e-10)
     gA, gs = jax.jit(jax.grad(f, argnums=(0, 1)))(A, 0.0)
+    f = jax.jit(f)  # the four primal evaluations below: one compilation, not op by op
     h, V = 1e-6, np.array([[0.3, -1.0], [0.5, 0.2]])
     fd = (f(A + h * V, 0.0) - f(A - h * V, 0.0)) / (2 * h)
     assert abs(float(jnp.sum(gA * V)) - float(fd)) < 1e-6 * abs(float(fd))

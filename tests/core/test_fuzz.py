@@ -9,7 +9,7 @@ Every draw is classified (see ``classify``):
   false_rejection      any other ValueError/TypeError on a valid problem
 The suite fails on wrong, silent_nan and false_rejection.
 
-Profiles (hypothesis, derandomised): ``LQTJAX_FUZZ=fast`` (default, ~1 min on 2 cores) and
+Profiles (hypothesis, derandomised): ``LQTJAX_FUZZ=fast`` (default, ~30 s on 2 cores) and
 ``LQTJAX_FUZZ=long`` (``make fuzz``: 11,000 discrete and 1,200 continuous examples, each with
 BATCH references). ``LQTJAX_FUZZ_COLLECT=1`` records every example and fails once at the end
 (``test_zz_fuzz_summary``) so the counts are complete; ``LQTJAX_FUZZ_REPORT=path`` writes the
@@ -47,9 +47,13 @@ TERMINAL = os.environ.get("LQTJAX_FUZZ_TERMINAL", "steady")  # "zero": pre-fix h
 SHARD = os.environ.get("LQTJAX_FUZZ_SHARD", "")
 BATCH = 2  # references per solve (one compile, one Riccati pass, BATCH oracle solves)
 
-# examples per (method, horizon) test; totals: fast 70 discrete / 20 continuous
+# examples per (method, horizon) test; totals: fast 30 discrete / 14 continuous. The fast
+# profile's derandomised draws (checked with a probe of the draws): the 15 discrete ones reach all
+# three _FAST_CONFIGS (a stiff (3, 2, 2) draw, rho dt = 30), every reference kind, zero and
+# huge S; the 7 continuous ones every config and reference kind and the solve_ivp oracle
+# (rho dt > BVP_MAX_RHO_DT)
 EXAMPLES = {
-    "fast": {"discrete": 35, "continuous": 10},
+    "fast": {"discrete": 15, "continuous": 7},
     "medium": {"discrete": 400, "continuous": 60},
     "long": {"discrete": 5500, "continuous": 600},  # infinite draws that fail
     # valid_infinite are skipped, so the counted totals stay above 10,000 and 1,000

@@ -90,9 +90,10 @@ def solve(c, dt, dtype=jnp.float64, **kw):
                      a["r"], dt, a["x0"], method="continuous", **kw)
 
 
-# --- a fixed random coupled plant (n=3, m=2, p=2), 2 references, N = 32 -----------------------
+# --- a fixed random coupled plant (n=3, m=2, p=2), 2 references, N = 16 -----------------------
+# (N only sets the oracle's cost, one solve_ivp per interval; rho*dt is set by DT3)
 
-N3, DT3 = 32, 0.05
+N3, DT3 = 16, 0.05
 
 
 @pytest.fixture(scope="module")
@@ -202,7 +203,8 @@ def test_issue_case_matches_ivp_oracle(issue_case):
 # the whole sweep). The reference is the float64 oracle; beyond the admitted bound lqt.solve
 # refuses, and the table's entries there come from the jitted core without the entry checks.
 
-SWEEP = (1e-3, 1e-2, 0.1, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0)
+# from the cancellation regime to just past each admitted bound (float32 3.0, float64 6.0)
+SWEEP = (1e-3, 0.1, 1.0, 3.0, 4.0, 6.0, 8.0)
 LIMIT = {8: 1e-8, 4: 1e-3}  # max rel. u error admitted up to the bound, by itemsize
 
 
@@ -291,7 +293,8 @@ def held():
 
     @jax.jit
     def run(r, x0):
-        return {f"{m}/{h}": lqt.solve(system, W, r, HELD_DT, x0, method=m, horizon=h)
+        return {f"{m}/{h}": lqt.solve(system, W, r, HELD_DT, x0, method=m, horizon=h,
+                                      outputs=("y", "u", "h"))  # what the tests read
                 for m in ("continuous", "discrete") for h in ("infinite", "infinite_paper")}
 
     sols = run(jnp.asarray(r), jnp.asarray(x0))

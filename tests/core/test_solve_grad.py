@@ -33,11 +33,13 @@ def losses(params, method, horizon):
     return jnp.stack([sol.cost, jnp.mean((sol.y - params["r"]) ** 2)])
 
 
-def central_difference(f, params, key, direction):
-    h = FD_REL_STEP * float(jnp.abs(params[key]).max())
-    plus = dict(params, **{key: params[key] + h * direction})
-    minus = dict(params, **{key: params[key] - h * direction})
-    return (np.asarray(f(plus)) - np.asarray(f(minus))) / (2 * h)
+def central_difference(f, params, direction):
+    """(f(p + h v) - f(p - h v)) / 2h along ``direction`` (a dict over the parameters), with
+    the step relative to each parameter's scale."""
+    steps = {k: FD_REL_STEP * float(jnp.abs(params[k]).max()) for k in params}
+    plus = {k: params[k] + steps[k] * direction[k] for k in params}
+    minus = {k: params[k] - steps[k] * direction[k] for k in params}
+    return (np.asarray(f(plus)) - np.asarray(f(minus))) / 2, steps
 
 
 def assert_close(got, want, what):
@@ -70,14 +72,17 @@ def test_jacrev_matches_finite_differences(params, jacobians, method, horizon):
         return losses(p, method, horizon)
 
     jac = jacobians(method, horizon)  # (2, ...) per parameter: [cost, tracking]
-    for key in ("q", "p", "s"):
-        fd = np.stack([central_difference(f, params, key, e) for e in np.eye(2)], axis=-1)
-        assert_close(jac[key], fd, (method, horizon, key))
+    # random directions in the whole parameter space (q, p, s and r together), each
+    # parameter's part scaled to its FD step: d/dt f(p + t v) vs J v. One parameter alone
+    # along the same directions too, so that a wrong block cannot hide behind the others.
     rng = np.random.default_rng(5)
-    for _ in range(3):
-        v = rng.standard_normal(params["r"].shape)
-        fd = central_difference(f, params, "r", v)
-        assert_close(jnp.einsum("lkp,kp->l", jac["r"], v), fd, (method, horizon, "r"))
+    for only in (None, "q", "p", "s", "r"):
+        v = {k: rng.standard_normal(np.shape(params[k])) if only in (None, k)
+             else np.zeros(np.shape(params[k])) for k in params}
+        fd, steps = central_difference(f, params, v)
+        ad = sum(steps[k] * np.tensordot(np.asarray(jac[k]), v[k], axes=v[k].ndim)
+                 for k in params)
+        assert_close(ad, fd, (method, horizon, only))
     if horizon == "infinite":  # S does not enter the design, only the reported cost
         sol = lqt.solve(SYSTEM, lqt.Weights(params["q"], params["p"], params["s"]), params["r"],
                         DT, X0, method=method, horizon=horizon)

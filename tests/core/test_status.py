@@ -17,18 +17,22 @@ S = importlib.import_module("lqtjax.core.solve")
 
 DI = lqt.systems.double_integrator(1)
 R = jnp.ones((101, 1))
+R3 = np.ones((3, 101, 1))
+# one compile shared by the three tests of a batch of 3 references under the caller's jit
+# (q traced, so a negative q is seen only by the device-side check)
+solve_jit = jax.jit(lambda q, r: lqt.solve(DI, lqt.Weights(q, 1.0), r, 1e-2))
 
 
 def test_negative_q_under_jit_is_flagged():
-    sol = jax.jit(lambda q: lqt.solve(DI, lqt.Weights(q, 1.0), R, 1e-2))(-1.0)
-    assert int(sol.status) & S.STATUS_WEIGHTS_INVALID
+    sol = solve_jit(-1.0, R3)
+    assert np.all(np.asarray(sol.status) & S.STATUS_WEIGHTS_INVALID)
     with pytest.raises(ValueError, match="weights are invalid"):
         lqt.check(sol)
 
 
 def test_valid_problem_under_jit_has_zero_status():
-    sol = jax.jit(lambda q: lqt.solve(DI, lqt.Weights(q, 1.0), R, 1e-2))(1.0)
-    assert int(sol.status) == 0
+    sol = solve_jit(1.0, R3)
+    assert np.all(np.asarray(sol.status) == 0)
     assert lqt.check(sol) is sol
 
 
@@ -44,9 +48,9 @@ def test_unstabilisable_infinite_horizon_under_jit_is_flagged(method):
 
 
 def test_nan_reference_flags_only_that_reference():
-    r = np.ones((3, 101, 1))
+    r = R3.copy()
     r[1, 40, 0] = np.nan
-    sol = jax.jit(lambda r: lqt.solve(DI, lqt.Weights(1e2, 1.0), r, 1e-2))(r)
+    sol = solve_jit(1e2, r)
     status = np.asarray(sol.status)
     assert status[0] == 0 and status[2] == 0
     assert status[1] & S.STATUS_REFERENCE_NONFINITE

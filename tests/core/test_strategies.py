@@ -17,7 +17,9 @@ under ``jit``; its entry value checks are then skipped, so every status is check
   P and the reference, parallel vs sequential and vs central finite differences, and the primal
   fields of that solve.
 
-N = 200 is not a square (blocked: L = 15, K = 14, so the padded steps are exercised).
+N = 40 is neither a square nor a power of 2 (blocked: L = 7, K = 6, so two padded steps are
+exercised; parallel: the associative scans' odd-length levels). The property does not depend on
+N, but the parallel strategy's compile time grows with it (about 40 s at N = 4000): keep N small.
 The error measure is ``max|a - b| / max|b|`` over the whole field.
 """
 
@@ -29,7 +31,7 @@ import scipy.linalg
 
 import lqtjax as lqt
 
-N, DT = 200, 0.02
+N, DT = 40, 0.02
 METHODS = ("continuous", "discrete")
 HORIZONS = ("finite", "infinite", "infinite_paper")
 FIELDS = ("x", "u", "h", "R", "G", "cost")
@@ -38,7 +40,8 @@ ALT = ("parallel", "blocked")  # each compared with sequential
 TOL32 = 1e-5  # float32 parallel vs float32 sequential
 # float32 parallel vs float64 sequential: the float32 solution's own error, eps = 1.2e-7 times
 # the conditioning of the recursions. Measured (the table test_parallel_equals_sequential_float32
-# prints): up to 7e-6 (n = 4, N = 200); 1e-4 leaves a margin of 15 for other draws.
+# prints): up to 7e-6 (n = 4, N = 200; smaller at N = 40); 1e-4 leaves a margin of 15 for
+# other draws.
 TOL32_VS64 = 1e-4
 
 
@@ -251,3 +254,11 @@ def test_block_shape_covers_the_horizon(n_steps):
     L, K = block_shape(n_steps)
     assert K * L >= n_steps > (K - 1) * L
     assert L == max(1, int(np.ceil(np.sqrt(n_steps))))
+
+
+def test_module_horizon_pads_the_blocks():
+    """N of this module exercises the padded steps of "blocked" and odd levels of "parallel"."""
+    from lqtjax.core.strategies import block_shape
+
+    L, K = block_shape(N)
+    assert K * L > N and N & (N - 1) != 0

@@ -100,8 +100,7 @@ def hinge():
 @pytest.mark.parametrize(
     ("reference", "law"),
     [
-        ("step", "p"),
-        ("sawtooth", "p"),
+        ("step", "p"),  # the P law's code path; the saw-tooth runs the other three
         ("sawtooth", "velocity_ff"),
         ("sawtooth", "lqt_simplified"),
         ("sawtooth", "lqt_full"),
@@ -120,7 +119,8 @@ def test_hydraulic_hinge_matches_third_order_model(hinge, reference, law):
     scale = float(jnp.max(jnp.abs(r)))
     err = np.max(np.abs(np.asarray(out.q[:, 0]) - z[:, 0]))
     # measured: 2.2e-4 (step), 1.0e-5 (p, lqt_simplified) to 1.4e-4 (lqt_full) of the amplitude
-    # (saw-tooth): semi-implicit Euler of the rotor against the exact exponential
+    # (saw-tooth; its P case was dropped: the step case runs that law's code): semi-implicit
+    # Euler of the rotor against the exact exponential
     assert err < 1e-3 * scale, err
     assert np.max(np.abs(np.asarray(out.q[:, 0] - r[:, 0]))) > 10 * err  # not vacuous
 
@@ -136,20 +136,23 @@ def _task_loss(task_plant, r, q0):
 
 
 def _check_derivatives(loss, theta, eps=1e-4):
-    """Reverse mode (jax.grad) and forward mode (jax.jvp per basis vector) against central
-    differences; the differences reuse the jitted jvp's primal output (two compiles in all)."""
+    """Reverse mode (jax.grad) and forward mode (jax.jvp) against central differences along two
+    random directions (grad . v and the jvp's tangent against the difference of the primal);
+    the differences reuse the jitted jvp's primal output (two compiles in all)."""
     jvp = jax.jit(lambda th, v: jax.jvp(loss, (th,), (v,)))
-    basis = np.eye(len(theta))
+    dirs = np.random.default_rng(0).normal(size=(2, len(theta)))
     fd = np.array(
-        [(jvp(theta + eps * e, e)[0] - jvp(theta - eps * e, e)[0]) / (2 * eps) for e in basis]
+        [(jvp(theta + eps * v, v)[0] - jvp(theta - eps * v, v)[0]) / (2 * eps) for v in dirs]
     )
-    fwd = np.array([jvp(theta, e)[1] for e in basis])
-    g = jax.jit(jax.grad(loss))(theta)
-    assert np.min(np.abs(fd)) > 1e-6 * abs(float(jvp(theta, basis[0])[0]))  # every weight matters
+    value, fwd = zip(*(jvp(theta, v) for v in dirs), strict=True)
+    g = np.asarray(jax.jit(jax.grad(loss))(theta))
+    # every weight matters (grad checked against the differences below)
+    assert np.min(np.abs(g)) > 1e-6 * abs(float(value[0])), g
+    assert np.min(np.abs(fd)) > 1e-6 * abs(float(value[0]))  # not a vacuous zero
     # measured: 2.7e-9 (computed-torque arm), 4.3e-9 (hydraulic arm) relative to the central
     # differences; grad and jvp agree to 1e-13
-    np.testing.assert_allclose(g, fd, rtol=1e-4)
-    np.testing.assert_allclose(fwd, fd, rtol=1e-4)
+    np.testing.assert_allclose(dirs @ g, fd, rtol=1e-4)
+    np.testing.assert_allclose(np.array(fwd), fd, rtol=1e-4)
 
 
 @pytest.mark.slow

@@ -291,10 +291,10 @@ def test_grad_and_jvp_match_finite_differences(two_link):
         return jnp.mean(jnp.sum((out.q - r) ** 2, -1))
 
     kp, eps = 50.0, 1e-3
-    f = jax.jit(loss)
-    fd = (f(kp + eps) - f(kp - eps)) / (2 * eps)
+    jvp = jax.jit(lambda k: jax.jvp(loss, (k,), (1.0,)))  # its primal gives the differences
+    fd = (jvp(kp + eps)[0] - jvp(kp - eps)[0]) / (2 * eps)
     g = jax.jit(jax.grad(loss))(kp)
-    _, tangent = jax.jit(lambda k: jax.jvp(loss, (k,), (1.0,)))(kp)
+    _, tangent = jvp(kp)
     np.testing.assert_allclose(g, fd, rtol=1e-4)
     np.testing.assert_allclose(tangent, fd, rtol=1e-4)
     assert abs(fd) > 1e-7  # not a vacuous zero

@@ -45,9 +45,14 @@ def ct():
 
 
 @pytest.fixture(scope="module")
-def hyd():
+def hyd_plant():
+    return mp.hydraulic_plant("hydraulic_arm", measurement="position", dt=DT)
+
+
+@pytest.fixture(scope="module")
+def hyd(hyd_plant):
     """The 3-joint hydraulic arm (§6) at 100 Hz, valve |u| <= 1 and pressure limits."""
-    plant = mp.hydraulic_plant("hydraulic_arm", measurement="position", dt=DT)
+    plant = hyd_plant
     prob = tn.hydraulic_problem(plant, pressure_max=(150.0, 400.0, 150.0), extend=0.3)
     return prob, _hyd_paths(10), _hyd_paths(11)
 
@@ -57,6 +62,14 @@ def lin():
     """The ideal double-integrator loop (no MJX) with an acceleration limit."""
     prob = tn.linear_problem(dt=DT, u_max=8.0, extend=0.3)
     return prob, _ct_paths(10, n_steps=600), _ct_paths(11, n_steps=600)
+
+
+@pytest.fixture(scope="module")
+def lin_s():
+    """The same loop without extension (S acts inside the window) and parameters with S: the
+    tests below share its compiled loss, forward and reverse gradients (~1 min each)."""
+    prob = tn.linear_problem(dt=DT, u_max=8.0)
+    return prob, prob.init()._replace(log_s=jnp.log(jnp.array([50.0, 20.0])))
 
 
 def _fd_errors(prob, params, refs, mode):
@@ -76,12 +89,20 @@ def _fd_errors(prob, params, refs, mode):
 
 # ----------------------------------------------------------------------------- gradients
 @pytest.mark.slow
-def test_ct_gradient_matches_finite_differences(ct):
+@pytest.mark.parametrize("mode", [
+    "forward",
+    # reverse mode through the MJX rollout is a second compile of ~1 min (the costliest of this
+    # module); by default reverse mode of tn.value_and_grad is checked against central
+    # differences on the linear problem (test_linear_gradient_matches_finite_differences_with_s)
+    # and jax.grad through the 2-link task-space MJX rollout in tests/mjx/test_mjx_lqt.py
+    pytest.param("reverse", marks=pytest.mark.skipif(
+        not os.environ.get("LQTJAX_LONG"), reason="long profile: make test-long")),
+])
+def test_ct_gradient_matches_finite_differences(ct, mode):
     prob, train, _ = ct
-    for mode in ("forward", "reverse"):
-        norm, comp = _fd_errors(prob, prob.init(), train, mode)
-        print(f"computed torque, {mode}: FD error {norm:.2e} (norm), {comp:.2e} (component)")
-        assert norm < 1e-4 and comp < 1e-4
+    norm, comp = _fd_errors(prob, prob.init(), train, mode)
+    print(f"computed torque, {mode}: FD error {norm:.2e} (norm), {comp:.2e} (component)")
+    assert norm < 1e-4 and comp < 1e-4
 
 
 @pytest.mark.slow
@@ -92,10 +113,9 @@ def test_hydraulic_gradient_matches_finite_differences(hyd):
     assert norm < 1e-4 and comp < 1e-4
 
 
-def test_linear_gradient_matches_finite_differences_with_s(lin):
-    prob, train, _ = lin
-    params = prob.init()._replace(log_s=jnp.log(jnp.array([50.0, 20.0])))
-    lin0 = tn.linear_problem(dt=DT, u_max=8.0)  # no extension: S acts inside the window
+def test_linear_gradient_matches_finite_differences_with_s(lin, lin_s):
+    _, train, _ = lin
+    lin0, params = lin_s  # no extension: S acts inside the window
     for mode in ("forward", "reverse"):
         norm, comp = _fd_errors(lin0, params, train, mode)
         assert norm < 1e-4 and comp < 1e-4, (mode, norm, comp)
@@ -149,25 +169,27 @@ def test_tuning_time_8_references_2s_50_steps():
     assert res.history.total.shape == (50,) and res.best_loss < res.history.total[0]
 
 
-def test_linear_tuning_options(lin, capsys, monkeypatch):
-    prob, train, held = lin
-    mask = tn.TuningParams(log_q=True, log_p=False, log_s=None, log_kp=None)
+def test_linear_tuning_options(lin, lin_s, capsys, monkeypatch):
+    _, train, held = lin
+    prob, p0 = lin_s  # its evaluate and reverse gradient are compiled once for the module
+    mask = tn.TuningParams(log_q=True, log_p=False, log_s=False, log_kp=None)
     kw = {"steps": 12, "learning_rate": 0.2, "trainable": mask, "batch_size": 2, "seed": 3}
-    a = tn.tune(prob, prob.init(), train, progress=False, **kw)
-    b = tn.tune(prob, prob.init(), train, progress=False, **kw)
+    a = tn.tune(prob, p0, train, progress=False, **kw)
+    b = tn.tune(prob, p0, train, progress=False, **kw)
     for x, y in zip(a.history, b.history, strict=True):  # seeded minibatches: reproducible
         np.testing.assert_array_equal(x, y)
-    np.testing.assert_array_equal(a.params.log_p, prob.init().log_p)  # frozen
+    np.testing.assert_array_equal(a.params.log_p, p0.log_p)  # frozen
+    np.testing.assert_array_equal(a.params.log_s, p0.log_s)
     assert a.mode == "forward" and a.best_loss < a.history.total[0]
-    c = tn.tune(prob, prob.init(), train, progress=False, **{**kw, "seed": 4})
+    c = tn.tune(prob, p0, train, progress=False, **{**kw, "seed": 4})
     assert not np.array_equal(a.history.total, c.history.total)
     # any optax transformation, reverse mode, early stopping, printed progress without tqdm
     monkeypatch.setitem(sys.modules, "tqdm", None)
-    d = tn.tune(prob, prob.init(), train, steps=200, optimizer=optax.sgd(1e-9), mode="reverse",
+    d = tn.tune(prob, p0, train, steps=200, optimizer=optax.sgd(1e-9), mode="reverse",
                 patience=3, min_delta=1e-3, progress=True, print_every=1)
     assert d.status == "early_stopped" and len(d.history.total) == 4 and d.mode == "reverse"
     assert capsys.readouterr().out.count("step") == 4
-    assert tn.evaluate(prob, a, held).total < tn.evaluate(prob, prob.init(), held).total
+    assert tn.evaluate(prob, a, held).total < tn.evaluate(prob, p0, held).total
 
 
 def test_float32_stays_float32_and_finite():
@@ -184,17 +206,18 @@ def test_float32_stays_float32_and_finite():
     assert res.status == "completed" and np.all(np.isfinite(res.history.total))
 
 
-def test_second_call_does_not_recompile(lin):
-    prob, _, held = lin
-    tn.evaluate(prob, prob.init(), held)
+def test_second_call_does_not_recompile(lin, lin_s):
+    _, _, held = lin
+    prob, p0 = lin_s
+    tn.evaluate(prob, p0, held)
     size = tn._loop._evaluate._cache_size()
-    tn.evaluate(prob, prob.init()._replace(log_q=prob.init().log_q + 1.0), held)
+    tn.evaluate(prob, p0._replace(log_q=p0.log_q + 1.0), held)
     assert tn._loop._evaluate._cache_size() == size
 
 
-def test_hydraulic_paper_weights_are_the_law_41_43():
+def test_hydraulic_paper_weights_are_the_law_41_43(hyd_plant):
     """At Q = Kp^2, P = 1 the tuned law ``-Kp q + u* + Kp x*`` is laws.lqt_simplified_law."""
-    plant = mp.hydraulic_plant("hydraulic_arm", measurement="position", dt=DT)
+    plant = hyd_plant
     prob = tn.hydraulic_problem(plant, extend=0.0)
     saw = lqt.references.sawtooth(DT, 4000)  # corners on the 100 Hz grid
     r = jnp.concatenate([saw, 0.3 + 0.5 * saw, 0.4 - saw], axis=1)[None]
@@ -230,7 +253,7 @@ def test_params_round_trip():
     assert tn.gradient_mode(3, "reverse") == "reverse"
 
 
-def test_bad_inputs_raise_value_errors(lin, hyd):
+def test_bad_inputs_raise_value_errors(lin, lin_s, hyd):
     prob, train, held = lin
     p0 = prob.init()
     cases = [
@@ -261,9 +284,10 @@ def test_bad_inputs_raise_value_errors(lin, hyd):
         tn.evaluate(hprob, hprob.init()._replace(log_kp=None), htrain)
     with pytest.raises(ValueError, match="multiple"):
         tn.evaluate(hprob, hprob.init(), htrain[:, :-5])
-    res = tn.tune(prob, p0, train, steps=1, progress=False)
+    sprob, sp0 = lin_s  # its forward gradient is compiled for the module already
+    res = tn.tune(sprob, sp0, train, steps=1, progress=False)
     with pytest.raises(ValueError, match="were in the training batch"):
-        tn.evaluate(prob, res, jnp.concatenate([held[:1], train[1:2]]))
+        tn.evaluate(sprob, res, jnp.concatenate([held[:1], train[1:2]]))
     with pytest.raises(ValueError, match="computed_torque_plant"):
         tn.computed_torque_problem(hprob, tau_max=1.0)
     with pytest.raises(ValueError, match="tau_max must be positive"):
