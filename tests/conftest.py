@@ -1,6 +1,8 @@
 """Tests run in float64 (float32 is checked explicitly where it matters)."""
 
 import os
+import sys
+from pathlib import Path
 
 # see lqtjax/__init__.py: XLA:CPU's concurrency-optimised scheduler deadlocked the solve; set
 # before jax starts its backend (also inherited by the CLI subprocesses and notebook kernels)
@@ -11,6 +13,18 @@ if _FLAG not in os.environ.get("XLA_FLAGS", ""):
 # see lqtjax/core/xla_flags.py: a one-thread intra-op pool, so that jaxlib's batched LAPACK
 # kernels cannot deadlock (set here too, in case anything starts the backend before lqtjax)
 os.environ.setdefault("PJRT_NPROC", "1")
+
+# JAX's persistent compilation cache under the virtual environment (.venv/jax-cache), shared by
+# the xdist workers and inherited by the subprocesses (CLI runs, notebook kernels): a second
+# `make test` in the same checkout skips most of XLA's compiles (about 70 % of the suite's
+# time), and within one run the subprocesses reuse what the workers compiled. Entries are keyed
+# by the computation, the jax/jaxlib version and the flags, so a stale one is never used.
+# LQTJAX_TEST_CACHE=0 turns it off; a JAX_COMPILATION_CACHE_DIR already set is kept.
+if (os.environ.get("LQTJAX_TEST_CACHE", "1") != "0" and sys.prefix != sys.base_prefix
+        and "JAX_COMPILATION_CACHE_DIR" not in os.environ):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(Path(sys.prefix) / "jax-cache")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.1")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import jax  # noqa: E402
 
