@@ -56,7 +56,8 @@ _LAZY = {
 }
 
 # Module paths of release 0.2 -> their home now (CHANGELOG.md, 0.3.0): ``import lqtjax.systems``
-# still works, with a DeprecationWarning.
+# still works, with a DeprecationWarning. Not ``lqtjax.solve``: that name is the function
+# ``lqt.solve``, and importing a module under it would replace the function on the package.
 _MOVED = {
     "lqtjax.adjoint": "lqtjax.core.adjoint", "lqtjax.are": "lqtjax.core.are",
     "lqtjax.baselines": "lqtjax.paper.baseline", "lqtjax.decouple": "lqtjax.core.decouple",
@@ -69,7 +70,7 @@ _MOVED = {
     "lqtjax.pipeline": "lqtjax.cli.pipeline", "lqtjax.plotting": "lqtjax.paper.plotting",
     "lqtjax.references": "lqtjax.paths.references", "lqtjax.riccati": "lqtjax.core.riccati",
     "lqtjax.schemes": "lqtjax.core.schemes", "lqtjax.servos": "lqtjax.plants.servos",
-    "lqtjax.solve": "lqtjax.core.solve", "lqtjax.strategies": "lqtjax.core.strategies",
+    "lqtjax.strategies": "lqtjax.core.strategies",
     "lqtjax.systems": "lqtjax.plants.systems", "lqtjax.torque_limits": "lqtjax.mjx.torque_limits",
     "lqtjax.trajectory": "lqtjax.core.forward", "lqtjax.tuning.command": "lqtjax.cli.tune",
     "lqtjax.waypoints": "lqtjax.paths.waypoints", "lqtjax.weights": "lqtjax.core.weights",

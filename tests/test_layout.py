@@ -150,3 +150,4 @@ def test_old_module_paths_still_import(recwarn):
         import importlib
 
         assert importlib.import_module(old) is importlib.import_module(new)
+    assert callable(lqtjax.solve) and callable(lqtjax.zoh)  # no alias shadows a function

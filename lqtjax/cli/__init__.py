@@ -9,6 +9,6 @@ checking the input, :mod:`~lqtjax.cli.memory`, the memory plan and chunking, and
 May import anything in lqtjax; nothing in lqtjax imports it (a test checks).
 """
 
-from lqtjax.cli.parser import main
+from lqtjax.cli.parser import build_parser, main
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]

@@ -183,13 +183,13 @@ def test_memory_budget_refuses_before_solving(tmp_path, old_out, capsys, no_solv
 
 def test_memory_estimate():
     # the reported case: N = 5e6 on the planar double integrator went past 10 GB
-    assert cli.solve_memory_bytes(1, 5_000_001, 4, 2, 2, 4) > 10 * 2**30
-    assert cli.solve_memory_bytes(1, 5_000_001, 4, 2, 2, 4) > cli.default_memory_budget() or (
-        cli.default_memory_budget() > 32 * 2**30)
-    small = cli.solve_memory_bytes(16, 2001, 4, 2, 2, 4)
+    assert memory.solve_memory_bytes(1, 5_000_001, 4, 2, 2, 4) > 10 * 2**30
+    assert memory.solve_memory_bytes(1, 5_000_001, 4, 2, 2, 4) > memory.default_memory_budget() or (
+        memory.default_memory_budget() > 32 * 2**30)
+    small = memory.solve_memory_bytes(16, 2001, 4, 2, 2, 4)
     assert small < 100 * 2**20  # the built-in batch is nowhere near any budget
-    assert cli.solve_memory_bytes(16, 2001, 4, 2, 2, 8) == pytest.approx(2 * small, rel=0.2)
-    assert 0 < cli.default_memory_budget() < math.inf
+    assert memory.solve_memory_bytes(16, 2001, 4, 2, 2, 8) == pytest.approx(2 * small, rel=0.2)
+    assert 0 < memory.default_memory_budget() < math.inf
 
 
 def test_parse_size():
