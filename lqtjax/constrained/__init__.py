@@ -12,20 +12,40 @@ Discrete`) with box limits on linear functions of the state and the input:
 It is a convex QP. It is solved by the OSQP splitting (Stellato et al., Math. Prog. Comp. 2020)
 ``z = C w``, ``z`` in the box, with the dynamics kept exact inside the ``w`` step: each
 iteration is an LQ tracking solve whose quadratic part (the state weight ``dt D'QD + ρ Cx'Cx``,
-cross term ``ρ Cx'Cu``, input weight ``dt P + ρ Cu'Cu``) never changes, so one Riccati
-factorisation (a reverse ``lax.scan``) serves every iteration and every path; only the linear
-terms (from the reference and from ``z - y/ρ``) change, and each iteration is one reverse and
-one forward ``lax.scan`` of matrix-vector products. The loop is a ``lax.while_loop`` stopped on
-the OSQP primal and dual residuals (checked every ``check_every`` iterations), batched over
-references with ``vmap`` (each path keeps its own iteration count and status), warm-startable
-from a previous ``(z, y)``. The limit rows are scaled by their bounds, so the residuals and
-``violation`` are relative to the bounds.
+cross term ``ρ Cx'Cu``, input weight ``dt P + ρ Cu'Cu``) depends on ρ alone, and only the
+linear terms (from the reference and from ``z - y/ρ``) change between iterations and paths:
+each iteration is one reverse and one forward ``lax.scan`` of matrix-vector products.
+
+Convergence (issue 19):
+
+- **Adaptive ρ on a ladder.** ρ is per row, ``ρ_i = Settings.rho / (a_i' H^-1 a_i)``
+  (diagonal equilibration of ``C H^-1 C'``), times a common factor from a ladder of
+  ``rho_ladder`` rungs ``rho_step**j``. The ladder's Riccati factorisations (one reverse scan
+  each) are computed once per solve and shared by every path and iteration; at each check a
+  path moves to the rung nearest OSQP's update ``ρ sqrt((prim / scale) / (dual / scale))``
+  when that is more than ``rho_tolerance`` away. A ladder rather than refactoring: the
+  factorisation is shared by the batch, while a per-path refactor would store one per path
+  (``B N (m n + m²)`` numbers) and, under ``vmap``, run on every check of every path.
+- **Anderson acceleration** (type II, memory ``Settings.anderson``, safeguarded: a step whose
+  fixed-point residual grows is replaced by the plain one) of the Douglas-Rachford variable
+  ``ζ = z + y/ρ`` (:mod:`lqtjax.constrained.anderson`); its memory is dropped on a rung change.
+- Over-relaxation ``alpha = 1.6``; the OSQP stopping rule on the primal residual (bound-scaled)
+  and the dual residual (the reduced gradient in u, relative to its largest term), both
+  ``1e-4``, which float32 reaches (its rounding is about ``1e-7`` of those scales).
+
+The loop is a ``lax.while_loop`` stopped on the residuals (checked every ``check_every``
+iterations), batched over references with ``vmap`` (each path keeps its own iteration count,
+rung and status), warm-startable from a previous ``(z, y, rung)``. The limit rows are scaled by
+their bounds, so the residuals and ``violation`` are relative to the bounds.
 
 The ``w`` returned (``x``, ``u``) satisfies the dynamics exactly; the bounds hold to the primal
-residual. ``feasible`` is True where the iteration converged and no bound is violated by more
-than ``FEASIBLE_VIOLATION`` (relative). A path whose QP has no solution (only possible with
-terminal rows, or an ``x0`` outside the limits) is detected by the OSQP primal infeasibility
-certificate (``status == PRIMAL_INFEASIBLE``).
+residual. **Feasible** has one definition (:func:`verdict`, used by :func:`solve_constrained`,
+:func:`time_scale`, the torque limits and the CLI): the iteration converged, no bound is
+violated by more than ``FEASIBLE_VIOLATION`` (relative) and, where a deviation bound is given,
+the path keeps to it; ``reason`` names the part that failed ("not converged" is not
+"infeasible"). A path whose QP has no solution (only possible with terminal rows, or an ``x0``
+outside the limits) is detected by the OSQP primal infeasibility certificate
+(``status == PRIMAL_INFEASIBLE``).
 
 Gradients: the ``while_loop`` solve is not reverse-differentiable. ``Settings(unrolled=True)``
 runs the same iteration as a ``lax.scan`` of ``max_iter`` iterations (frozen per path once
@@ -38,24 +58,33 @@ from lqtjax.constrained.admm import row_curvatures, solve_constrained
 from lqtjax.constrained.limits import arrival, derivative_limits
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
+    DEVIATES,
+    FEASIBLE,
     FEASIBLE_VIOLATION,
+    INFEASIBLE,
     MAX_ITER,
     NON_FINITE,
+    NOT_CONVERGED,
+    NOT_FINITE,
+    OUT_OF_BOUNDS,
     PRIMAL_INFEASIBLE,
     SOLVED,
     STATUS_NAMES,
+    VERDICT_NAMES,
     ConstrainedSolution,
     Limits,
     Settings,
     Terminal,
     WarmStart,
     status_messages,
+    verdict,
 )
 from lqtjax.constrained.timing import path_deviation, time_scale
 
 __all__ = [
-    "DEFAULT_SETTINGS", "FEASIBLE_VIOLATION", "MAX_ITER", "NON_FINITE", "PRIMAL_INFEASIBLE",
-    "SOLVED", "STATUS_NAMES", "ConstrainedSolution", "Limits", "Settings", "Terminal",
+    "DEFAULT_SETTINGS", "DEVIATES", "FEASIBLE", "FEASIBLE_VIOLATION", "INFEASIBLE", "MAX_ITER",
+    "NON_FINITE", "NOT_CONVERGED", "NOT_FINITE", "OUT_OF_BOUNDS", "PRIMAL_INFEASIBLE", "SOLVED",
+    "STATUS_NAMES", "VERDICT_NAMES", "ConstrainedSolution", "Limits", "Settings", "Terminal",
     "WarmStart", "arrival", "derivative_limits", "path_deviation", "row_curvatures",
-    "solve_constrained", "status_messages", "time_scale",
+    "solve_constrained", "status_messages", "time_scale", "verdict",
 ]

@@ -11,9 +11,10 @@ import numpy as np
 from jax import Array, lax
 from jax.typing import ArrayLike
 
+from lqtjax.constrained import anderson
+from lqtjax.constrained.factor import _costates, _factor, _lq, _Rows, _rows, row_curvatures
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
-    FEASIBLE_VIOLATION,
     MAX_ITER,
     NON_FINITE,
     PRIMAL_INFEASIBLE,
@@ -23,197 +24,57 @@ from lqtjax.constrained.problem import (
     Settings,
     Terminal,
     WarmStart,
+    verdict,
 )
-from lqtjax.core.discretize import zoh
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights, as_matrices
 
-
-class _Rows(NamedTuple):
-    """Constraint rows scaled by their bounds: stage ``z_k = Cx x_k + Cu u_k`` and final
-    ``zN = CN x_N - target`` (limits rows with ``Cu = 0``, then terminal rows).
-
-    Outside a path solve the bounds ``lo, hi`` are ``(B, N, c)`` and ``loN, hiN`` ``(B, c_N)``
-    (per path and step, :class:`_Prepared`); inside it (:func:`_path_solve`) one path's
-    ``(N, c)`` and ``(c_N,)``."""
-
-    Cx: Array
-    Cu: Array
-    lo: Array
-    hi: Array
-    CN: Array
-    loN: Array
-    hiN: Array
-    sN: Array  # (c_N,) scales of the final rows (to scale a per-path target)
-    relN: Array  # (c_N,) factor from a final row's scaled units to units of its bound
-    termN: Array  # (c_N,) 1.0 on terminal rows, 0.0 on limit rows
+__all__ = ["row_curvatures", "solve_constrained"]
 
 
-class _Factor(NamedTuple):
-    """The shared Riccati factorisation of the ADMM w-step (module docstring)."""
-
-    Ad: Array
-    Bd: Array
-    K: Array  # (N, m, n) u_k = K_k x_k + k_k
-    Hinv: Array  # (N, m, m) (Ru + Bd' P_{k+1} Bd)^-1
-    Acl: Array  # (N, n, n) Ad + Bd K_k
+def _pack(f, w: WarmStart) -> Array:
+    """The ADMM's fixed-point variable of one path, ``ζ = z + y/ρ`` as a vector ``(d,)``: after
+    a projection step ``z = Π(ζ)`` and ``y/ρ = ζ - Π(ζ)`` (Douglas-Rachford form), so ζ alone is
+    the state of the iteration."""
+    rho, rhoN = f.rho[w.rung], f.rhoN[w.rung]
+    return jnp.concatenate([(w.z + w.y / rho).ravel(), w.zN + w.yN / rhoN])
 
 
-def _scales(lo, hi):
-    """``(c,)`` row scales: the largest finite ``|bound|`` of each row over any leading axes."""
-    lo, hi = jnp.asarray(lo), jnp.asarray(hi)
-    big = jnp.maximum(jnp.where(jnp.isfinite(lo), jnp.abs(lo), 0.0),
-                      jnp.where(jnp.isfinite(hi), jnp.abs(hi), 0.0))
-    big = jnp.max(big.reshape(-1, big.shape[-1]), axis=0)
-    return jnp.where(big > 0, big, 1.0)
-
-
-def _stage_final(bound, N: int, batch: tuple, state_rows):
-    """A bound ``(c,)`` / ``(..., K, c)`` as ``(B, N, c)`` stage and ``(B, c_state)`` final."""
-    c = bound.shape[-1]
-    stage = bound if bound.ndim == 1 else bound[..., :N, :]
-    final = bound[..., state_rows] if bound.ndim == 1 else bound[..., -1, state_rows]
-    B = int(np.prod(batch, dtype=int))
-    return (jnp.broadcast_to(stage, (*batch, N, c)).reshape(B, N, c),
-            jnp.broadcast_to(final, (*batch, len(state_rows))).reshape(B, len(state_rows)))
-
-
-def _rows(limits: Limits, terminal: Terminal | None, n: int, dtype, N: int = 1,
-          batch: tuple = ()) -> _Rows:
-    lower, upper = jnp.asarray(limits.lower), jnp.asarray(limits.upper)
-    s = _scales(lower, upper)
-    Cx, Cu = limits.Cx / s[:, None], limits.Cu / s[:, None]
-    state_rows = np.flatnonzero(~np.any(np.asarray(limits.Cu) != 0, axis=1))
-    lo, loN = _stage_final(lower / s, N, batch, state_rows)
-    hi, hiN = _stage_final(upper / s, N, batch, state_rows)
-    CN = Cx[state_rows]
-    sN, relN = jnp.ones(len(state_rows)), jnp.ones(len(state_rows))
-    termN = jnp.zeros(len(state_rows))
-    if terminal is not None:
-        # terminal rows (tight tolerances) scaled to the mean norm of the stage rows, not by
-        # their bounds: ADMM converges badly on rows a thousand times longer than the others
-        mean = jnp.sqrt(jnp.mean(jnp.sum(Cx**2, 1) + jnp.sum(Cu**2, 1)))
-        a = jnp.linalg.norm(terminal.C, axis=1) / mean
-        a = jnp.where(a > 0, a, 1.0)
-        CN = jnp.concatenate([CN, terminal.C / a[:, None]])
-        tile = lambda b: jnp.broadcast_to(b / a, (loN.shape[0], a.shape[0]))  # noqa: E731
-        loN = jnp.concatenate([loN, tile(terminal.lower)], axis=1)
-        hiN = jnp.concatenate([hiN, tile(terminal.upper)], axis=1)
-        sN = jnp.concatenate([sN, a])
-        relN = jnp.concatenate([relN, a / _scales(terminal.lower, terminal.upper)])
-        termN = jnp.concatenate([termN, jnp.ones(a.shape)])
-    cast = lambda a: jnp.asarray(a, dtype).reshape(a.shape)  # noqa: E731
-    return _Rows(*(cast(a) for a in (Cx, Cu, lo, hi, CN.reshape(-1, n), loN, hiN, sN, relN,
-                                     termN)))
-
-
-def row_curvatures(system: LinearSystem, W: Weights, rows: _Rows, dt, N: int):
-    """``a_i' H^-1 a_i`` for each (scaled) constraint row ``a_i`` in the reduced space of u,
-    ``H`` the Hessian of the cost alone: the stage rows at ``k = N // 2``, the final rows at N.
-
-    Each is the response of the row to a unit impulse on itself, one LQ solve on the factor of
-    the cost alone (``ρ = 0``); ``ρ_i = Settings.rho / (a_i' H^-1 a_i)`` balances the rows
-    (OSQP's aim ``ρ A H^-1 A' ≈ I`` on its diagonal). Returns ``((c,), (c_N,))``.
-    """
-    c, cN = rows.Cx.shape[0], rows.CN.shape[0]
-    n, m = rows.Cx.shape[1], rows.Cu.shape[1]
-    f0 = _factor(system, W, rows, jnp.zeros((c,), rows.Cx.dtype),
-                 jnp.zeros((cN,), rows.Cx.dtype), dt, N)
-    k, x0 = N // 2, jnp.zeros((n,), rows.Cx.dtype)
-
-    def stage(ax, au):
-        x, u = _lq(f0, x0, jnp.zeros((N, n), ax.dtype).at[k].set(ax),
-                   jnp.zeros((N, m), ax.dtype).at[k].set(au), jnp.zeros((n,), ax.dtype))
-        return -(ax @ x[k] + au @ u[k])
-
-    def final(aN):
-        x, _ = _lq(f0, x0, jnp.zeros((N, n), aN.dtype), jnp.zeros((N, m), aN.dtype), aN)
-        return -aN @ x[-1]
-
-    return jax.vmap(stage)(rows.Cx, rows.Cu), jax.vmap(final)(rows.CN)
-
-
-def _factor(system: LinearSystem, W: Weights, rows: _Rows, rho, rhoN, dt, N: int) -> _Factor:
-    """Riccati pass of the w-step: reverse ``lax.scan`` over N steps, time-invariant data."""
-    A, B, D = system
-    Ad, Bd = zoh(A, B, dt)
-    Qx = dt * D.T @ W.Q @ D + rows.Cx.T @ (rho[:, None] * rows.Cx)
-    Ru = dt * W.P + rows.Cu.T @ (rho[:, None] * rows.Cu)
-    Nxu = rows.Cx.T @ (rho[:, None] * rows.Cu)
-    PN = D.T @ W.S @ D + rows.CN.T @ (rhoN[:, None] * rows.CN)
-
-    def step(Pk1, _):
-        BP = Bd.T @ Pk1
-        H = Ru + BP @ Bd
-        Hux = Nxu.T + BP @ Ad
-        Hinv = jnp.linalg.inv(0.5 * (H + H.T))
-        K = -Hinv @ Hux
-        Pk = Qx + Ad.T @ Pk1 @ Ad + Hux.T @ K
-        return 0.5 * (Pk + Pk.T), (K, Hinv, Ad + Bd @ K)
-
-    _, (K, Hinv, Acl) = lax.scan(step, PN, None, length=N, reverse=True)
-    return _Factor(Ad, Bd, K, Hinv, Acl)
-
-
-def _lq(f: _Factor, x0, qx, qu, qN):
-    """Linear part of the w-step: reverse pass for the feedforward, forward pass for x, u.
-
-    ``qx (N, n)``, ``qu (N, m)``, ``qN (n,)`` linear cost terms; returns ``x (N+1, n)``,
-    ``u (N, m)``.
-    """
-
-    def back(p, xs):
-        K, Hinv, Acl, qx_k, qu_k = xs
-        hu = qu_k + f.Bd.T @ p
-        return qx_k + K.T @ qu_k + Acl.T @ p, -Hinv @ hu
-
-    _, kff = lax.scan(back, qN, (f.K, f.Hinv, f.Acl, qx, qu), reverse=True)
-
-    def fwd(x, xs):
-        K, k = xs
-        u = K @ x + k
-        return f.Ad @ x + f.Bd @ u, (x, u)
-
-    xN, (x, u) = lax.scan(fwd, x0, (f.K, kff))
-    return jnp.concatenate([x, xN[None]]), u
-
-
-def _costates(f: _Factor, a, b, aN):
-    """Reduced gradients ``g_k = b_k + Bd' λ_{k+1}``, ``λ_k = a_k + Ad' λ_{k+1}``, ``λ_N = aN``
-    (columns stacked: several gradients in one reverse scan). ``a (N, n, j)``, ``b (N, m, j)``."""
-
-    def back(lam, xs):
-        a_k, b_k = xs
-        return a_k + f.Ad.T @ lam, b_k + f.Bd.T @ lam
-
-    _, g = lax.scan(back, aN, (a, b), reverse=True)
-    return g
+def _unpack(f, rows, xi: Array, like: WarmStart) -> WarmStart:
+    rho, rhoN = f.rho[like.rung], f.rhoN[like.rung]
+    a = like.z.size
+    zeta, zetaN = xi[:a].reshape(like.z.shape), xi[a:]
+    z, zN = jnp.clip(zeta, rows.lo, rows.hi), jnp.clip(zetaN, rows.loN, rows.hiN)
+    return WarmStart(z, rho * (zeta - z), zN, rhoN * (zetaN - zN), like.rung)
 
 
 class _Iterate(NamedTuple):
-    warm: WarmStart  # unbatched inside the path solve
+    warm: WarmStart  # unbatched inside the path solve (its rung: the ρ in use)
     x: Array
     u: Array
     it: Array
     status: Array  # -1 while running
     prim: Array
     dual: Array
+    aa: anderson.Memory
 
 
-def _admm_step(f, rows, rho, rhoN, alpha, ref, warm):
-    """One OSQP iteration: the w-step (an LQ solve on the shared factor), then z and y."""
+def _admm_step(f, rows, alpha, ref, warm):
+    """One OSQP iteration: the w-step (an LQ solve on the shared factor's rung ``warm.rung``),
+    then z and y."""
     qx_ref, qN_ref, x0, tgtN = ref
+    rho, rhoN = f.rho[warm.rung], f.rhoN[warm.rung]
     v, vN = warm.z - warm.y / rho, warm.zN - warm.yN / rhoN
     qx = qx_ref - (rho * v) @ rows.Cx
     qu = -(rho * v) @ rows.Cu
     qN = qN_ref - rows.CN.T @ (rhoN * (vN + tgtN))
-    x, u = _lq(f, x0, qx, qu, qN)
+    x, u = _lq(f, x0, qx, qu, qN, warm.rung)
     zt = x[:-1] @ rows.Cx.T + u @ rows.Cu.T
     ztN = rows.CN @ x[-1] - tgtN
     zr, zrN = alpha * zt + (1 - alpha) * warm.z, alpha * ztN + (1 - alpha) * warm.zN
     z = jnp.clip(zr + warm.y / rho, rows.lo, rows.hi)
     zN = jnp.clip(zrN + warm.yN / rhoN, rows.loN, rows.hiN)
-    new = WarmStart(z, warm.y + rho * (zr - z), zN, warm.yN + rhoN * (zrN - zN))
+    new = WarmStart(z, warm.y + rho * (zr - z), zN, warm.yN + rhoN * (zrN - zN), warm.rung)
     return new, x, u, zt, ztN
 
 
@@ -225,12 +86,14 @@ def _support(d, lo, hi):
     return jnp.sum(jnp.where(d > 0, hi * d, 0.0) + jnp.where(d < 0, lo * d, 0.0))
 
 
-def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
+def _check(f, rows, W, D, dt, s: Settings, r, old, new, x, u, zt, ztN):
     """OSQP residuals and the primal infeasibility certificate after one step ``old -> new``.
 
-    Returns ``(prim, dual, status)`` with status -1 (continue), SOLVED, PRIMAL_INFEASIBLE or
-    NON_FINITE. The dual residual is the reduced gradient of the Lagrangian in u (one reverse
-    scan of the costate, three columns: cost, multipliers, multiplier step).
+    Returns ``(prim, dual, status, balance)`` with status -1 (continue), SOLVED,
+    PRIMAL_INFEASIBLE or NON_FINITE, and ``balance`` OSQP's ρ update factor
+    ``sqrt((prim / its scale) / (dual / its scale))``. The dual residual is the reduced gradient
+    of the Lagrangian in u (one reverse scan of the costate, three columns: cost, multipliers,
+    multiplier step).
     """
     prim = jnp.maximum(_inf(zt - new.z), _inf((ztN - new.zN) * rows.relN))  # bound-relative
     e = r - x @ D.T
@@ -241,12 +104,13 @@ def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
     g = _costates(f, a, b, aN)
     gf, gy, gd = g[..., 0], g[..., 1], g[..., 2]
     dual = _inf(gf + gy)
-    eps_p = s.eps_abs + s.eps_rel * jnp.maximum(jnp.maximum(_inf(zt), _inf(ztN)),
-                                                jnp.maximum(_inf(new.z), _inf(new.zN)))
+    scale_p = jnp.maximum(jnp.maximum(_inf(zt), _inf(ztN)), jnp.maximum(_inf(new.z), _inf(new.zN)))
+    eps_p = s.eps_abs + s.eps_rel * scale_p
     # OSQP's eps_abs + eps_rel max(|Px|, |q|, |A'y|) in the reduced space, both parts relative
     # (an absolute part would need a unit of the cost gradient)
     Pu = dt * u @ W.P.T
-    eps_d = (s.eps_abs + s.eps_rel) * jnp.maximum(jnp.maximum(_inf(Pu), _inf(gf - Pu)), _inf(gy))
+    scale_d = jnp.maximum(jnp.maximum(_inf(Pu), _inf(gf - Pu)), _inf(gy))
+    eps_d = s.eps_dual * scale_d
     # certificate: A_u' dy ~ 0 and (hi - c0)' dy+ + (lo - c0)' dy- < 0, c0 = z(u = 0)
     nd = jnp.maximum(_inf(dy), _inf(dyN))
     c0dy = jnp.sum(dy * zt) + jnp.sum(dyN * ztN) - jnp.sum(gd * u)
@@ -255,30 +119,50 @@ def _check(f, rows, W, D, dt, rho, s: Settings, r, old, new, x, u, zt, ztN):
     finite = jnp.all(jnp.isfinite(x)) & jnp.isfinite(prim) & jnp.isfinite(dual)
     status = jnp.where(~finite, NON_FINITE, jnp.where(
         (prim <= eps_p) & (dual <= eps_d), SOLVED, jnp.where(infeasible, PRIMAL_INFEASIBLE, -1)))
-    return prim, dual, status.astype(jnp.int32)
+    tiny = jnp.finfo(prim.dtype).tiny
+    balance = jnp.sqrt((prim / jnp.maximum(scale_p, tiny) + tiny)
+                       / (dual / jnp.maximum(scale_d, tiny) + tiny))
+    return prim, dual, status.astype(jnp.int32), balance
 
 
-def _path_solve(f, rows, W, D, dt, rho, rhoN, s: Settings, r, x0, tgtN, warm: WarmStart,
-                bounds):
+def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bounds):
     """ADMM for one reference ``r (N+1, p)`` and its bounds ``(lo (N, c), hi, loN (c_N,),
     hiN)``; returns ``(_Iterate, violation)``."""
     rows = rows._replace(lo=bounds[0], hi=bounds[1], loN=bounds[2], hiN=bounds[3])
     ref = (-dt * r[:-1] @ (D.T @ W.Q).T, -D.T @ W.S @ r[-1], x0, tgtN)
 
+    def inner(_, carry):
+        w, aa = carry
+        new = _admm_step(f, rows, s.alpha, ref, w)[0]
+        if not s.anderson:
+            return new, aa
+        weight = jnp.concatenate([jnp.broadcast_to(f.rho[w.rung], w.z.shape).ravel(),
+                                  f.rhoN[w.rung]])
+        nxt, aa = anderson.step(aa, _pack(f, w), _pack(f, new), weight)
+        return _unpack(f, rows, nxt, w), aa
+
     def outer(c: _Iterate) -> _Iterate:
-        w = lax.fori_loop(0, s.check_every - 1,
-                          lambda _, w: _admm_step(f, rows, rho, rhoN, s.alpha, ref, w)[0], c.warm)
-        new, x, u, zt, ztN = _admm_step(f, rows, rho, rhoN, s.alpha, ref, w)
-        prim, dual, st = _check(f, rows, W, D, dt, rho, s, r, w, new, x, u, zt, ztN)
+        w, aa = lax.fori_loop(0, s.check_every - 1, inner, (c.warm, c.aa))
+        new, x, u, zt, ztN = _admm_step(f, rows, s.alpha, ref, w)
+        prim, dual, st, balance = _check(f, rows, W, D, dt, s, r, w, new, x, u, zt, ztN)
         it = c.it + s.check_every
         st = jnp.where((st < 0) & (it >= s.max_iter), MAX_ITER, st).astype(jnp.int32)
-        return _Iterate(new, x, u, it, st, prim, dual)
+        # OSQP's adaptive ρ, snapped to the ladder: the nearest rung to ρ * balance
+        step = jnp.round(jnp.log(balance) / np.log(s.rho_step)).astype(jnp.int32)
+        move = (st < 0) & jnp.isfinite(balance)
+        move = move & (jnp.abs(jnp.log(balance)) > np.log(s.rho_tolerance))
+        move = move & ((c.it // s.check_every) % s.adapt_every == 0)
+        step = jnp.where(move, step, 0)
+        rung = jnp.clip(new.rung + step, 0, f.rho.shape[0] - 1).astype(jnp.int32)
+        aa = jax.tree.map(lambda a, b: jnp.where(rung != new.rung, a, b), anderson.reset(aa), aa)
+        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa)
 
     N, n, m = r.shape[0] - 1, x0.shape[0], rows.Cu.shape[1]
     dtype = x0.dtype
     init = _Iterate(warm, jnp.zeros((N + 1, n), dtype), jnp.zeros((N, m), dtype),
                     jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
-                    jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype))
+                    jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype),
+                    anderson.empty(max(s.anderson, 1), _pack(f, warm).shape[0], dtype))
     if s.unrolled:
         def body(c, _):
             new = outer(c)
@@ -298,18 +182,25 @@ def _path_solve(f, rows, W, D, dt, rho, rhoN, s: Settings, r, x0, tgtN, warm: Wa
 def _solution(out: _Iterate, viol, D, batch, scale) -> ConstrainedSolution:
     u = jnp.concatenate([out.u, out.u[:, -1:]], axis=1)
     sh = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
-    feasible = (out.status == SOLVED) & (viol <= FEASIBLE_VIOLATION)
+    feasible, reason = verdict(out.status, viol)
     return ConstrainedSolution(
         x=sh(out.x), u=sh(u), y=sh(out.x @ D.T), iterations=sh(out.it),
         primal_residual=sh(out.prim), dual_residual=sh(out.dual), violation=sh(viol),
         feasible=sh(feasible), status=sh(out.status),
-        warm=jax.tree.map(sh, out.warm), scale=sh(jnp.broadcast_to(scale, out.it.shape)))
+        warm=jax.tree.map(sh, out.warm), scale=sh(jnp.broadcast_to(scale, out.it.shape)),
+        reason=sh(reason))
 
 
-def _cold(rows: _Rows, B: int, N: int, dtype) -> WarmStart:
+def _cold(rows: _Rows, B: int, N: int, dtype, settings: Settings = DEFAULT_SETTINGS) -> WarmStart:
     c, cN = rows.Cx.shape[0], rows.CN.shape[0]
     z = jnp.zeros((B, N, c), dtype)
-    return WarmStart(z, z, jnp.zeros((B, cN), dtype), jnp.zeros((B, cN), dtype))
+    return WarmStart(z, z, jnp.zeros((B, cN), dtype), jnp.zeros((B, cN), dtype),
+                     jnp.full((B,), _middle(settings), jnp.int32))
+
+
+def _middle(settings: Settings) -> int:
+    """The ladder's rung of ``settings.rho`` (its middle)."""
+    return settings.rho_ladder // 2
 
 
 def _bounds(rows: _Rows):
@@ -319,25 +210,27 @@ def _bounds(rows: _Rows):
 def _one_dt(system, W, rows, dt, settings, r, x0, tgtN, warm, bounds):
     rho, rhoN = _rhos(system, W, rows, dt, settings, r.shape[0] - 1)
     f = _factor(system, W, rows, rho, rhoN, dt, r.shape[0] - 1)
-    return _path_solve(f, rows, W, system.D, dt, rho, rhoN, settings, r, x0, tgtN, warm,
-                       bounds)
+    return _path_solve(f, rows, W, system.D, dt, settings, r, x0, tgtN, warm, bounds)
 
 
 def _rhos(system, W, rows, dt, settings, N):
-    """Per-row ADMM steps ``(c,)``, ``(c_N,)`` from :func:`row_curvatures`."""
+    """The ladder of per-row ADMM steps ``(L, c)``, ``(L, c_N)``: rung ``i`` is
+    ``settings.rho * rho_step**(i - L // 2) / (a' H^-1 a)`` (:func:`row_curvatures`)."""
     kc, kN = row_curvatures(system, W, rows, dt, N)
     tiny = jnp.finfo(kc.dtype).tiny
-    rhoN = settings.rho / jnp.maximum(kN, tiny)
-    return settings.rho / jnp.maximum(kc, tiny), rhoN * jnp.where(rows.termN > 0,
-                                                                  settings.rho_terminal, 1.0)
+    L = settings.rho_ladder
+    ladder = settings.rho * settings.rho_step ** (np.arange(L) - L // 2)
+    ladder = jnp.asarray(ladder, kc.dtype)[:, None]
+    rhoN = ladder / jnp.maximum(kN, tiny) * jnp.where(rows.termN > 0, settings.rho_terminal, 1.0)
+    return ladder / jnp.maximum(kc, tiny), rhoN
 
 
 @jax.jit(static_argnames=("settings",))
 def _core(system, W, rows, dt, r, x0, tgtN, warm, settings):
     rho, rhoN = _rhos(system, W, rows, dt, settings, r.shape[1] - 1)
     f = _factor(system, W, rows, rho, rhoN, dt, r.shape[1] - 1)  # shared by the batch
-    run = lambda r, x0, t, w, b: _path_solve(f, rows, W, system.D, dt, rho,  # noqa: E731
-                                             rhoN, settings, r, x0, t, w, b)
+    run = lambda r, x0, t, w, b: _path_solve(f, rows, W, system.D, dt,  # noqa: E731
+                                             settings, r, x0, t, w, b)
     return jax.vmap(run)(r, x0, tgtN, warm, _bounds(rows))
 
 
@@ -446,24 +339,41 @@ def solve_constrained(system: LinearSystem, weights: Weights, reference: ArrayLi
         raise TypeError(f"settings must be a constrained.Settings, got {type(settings).__name__}")
     pr = _prepare(system, weights, reference, dt, limits, x0, terminal)
     B, N = pr.r.shape[0], pr.r.shape[1] - 1
-    warm = _cold(pr.rows, B, N, pr.dtype) if warm_start is None else _warm(warm_start, pr)
+    _check_settings(settings)
+    warm = (_cold(pr.rows, B, N, pr.dtype, settings) if warm_start is None
+            else _warm(warm_start, pr, settings))
     with jax.default_matmul_precision("highest"):
         out, viol = _core(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
                           pr.tgtN, warm, settings)
     return _solution(out, viol, pr.system.D, pr.batch, jnp.ones((), pr.dtype))
 
 
-def _warm(warm: WarmStart, pr: _Prepared) -> WarmStart:
+def _check_settings(settings: Settings) -> None:
+    L, step = settings.rho_ladder, settings.rho_step
+    if isinstance(L, bool) or not isinstance(L, int) or L < 1 or L % 2 == 0:
+        raise ValueError(f"settings.rho_ladder must be a positive odd int, got {L!r}")
+    if not step > 1:
+        raise ValueError(f"settings.rho_step must be > 1, got {step!r}")
+    if not settings.rho > 0:
+        raise ValueError(f"settings.rho must be positive, got {settings.rho!r}")
+
+
+def _warm(warm: WarmStart, pr: _Prepared, settings: Settings) -> WarmStart:
     if not isinstance(warm, WarmStart):
         raise TypeError(f"warm_start must be a WarmStart (sol.warm), got {type(warm).__name__}")
     B, N = pr.r.shape[0], pr.r.shape[1] - 1
     c, cN = pr.rows.Cx.shape[0], pr.rows.CN.shape[0]
     want = ((B, N, c), (B, N, c), (B, cN), (B, cN))
     out = []
-    for name, a, shape in zip(WarmStart._fields, warm, want, strict=True):
+    for name, a, shape in zip(WarmStart._fields[:4], warm[:4], want, strict=True):
         a = jnp.asarray(a, pr.dtype)
         if a.size != int(np.prod(shape)):
             raise ValueError(f"warm_start.{name} must have {shape[1:]} per path for "
                              f"{B} paths, got shape {a.shape}")
         out.append(a.reshape(shape))
-    return WarmStart(*out)
+    rung = (jnp.full((B,), _middle(settings), jnp.int32) if warm.rung is None else
+            jnp.clip(jnp.asarray(warm.rung, jnp.int32).reshape(-1), 0, settings.rho_ladder - 1))
+    if rung.shape != (B,):
+        raise ValueError(f"warm_start.rung must have one entry per path ({B}), got shape "
+                         f"{jnp.shape(warm.rung)}")
+    return WarmStart(*out, rung)

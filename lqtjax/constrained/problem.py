@@ -4,14 +4,23 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax.numpy as jnp
 import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
 SOLVED, MAX_ITER, PRIMAL_INFEASIBLE, NON_FINITE = 0, 1, 2, 3
-STATUS_NAMES = {SOLVED: "solved", MAX_ITER: "max_iter reached", PRIMAL_INFEASIBLE:
+STATUS_NAMES = {SOLVED: "solved", MAX_ITER: "not converged (max_iter reached)", PRIMAL_INFEASIBLE:
                 "primal infeasible (certificate)", NON_FINITE: "non-finite iterate"}
 FEASIBLE_VIOLATION = 1e-3  # relative bound violation under which a path is called feasible
+
+# The one definition of feasible (solve_constrained, time_scale, torque_limits, the CLI): the
+# solver converged, every bound holds to FEASIBLE_VIOLATION, and, where a deviation bound is
+# given, the path keeps to it. The verdict names the first part that failed.
+FEASIBLE, NOT_CONVERGED, INFEASIBLE, NOT_FINITE, OUT_OF_BOUNDS, DEVIATES = range(6)
+VERDICT_NAMES = {FEASIBLE: "feasible", NOT_CONVERGED: "not converged (max_iter reached)",
+                 INFEASIBLE: "infeasible (certificate)", NOT_FINITE: "non-finite iterate",
+                 OUT_OF_BOUNDS: "bounds violated", DEVIATES: "deviation above the bound"}
 
 
 class Limits(NamedTuple):
@@ -59,28 +68,43 @@ class Settings(NamedTuple):
     """ADMM settings (static: a change compiles anew).
 
     Attributes:
-        rho: ADMM step, relative: row i gets ``rho / (a_i' H^-1 a_i)``
-            (:func:`row_curvatures`); fixed, so the factorisation is shared.
+        rho: initial ADMM step, relative: row i gets ``rho / (a_i' H^-1 a_i)``
+            (:func:`row_curvatures`), the middle rung of the ladder.
         rho_terminal: factor on ρ for the terminal rows.
         alpha: over-relaxation in (0, 2).
-        eps_abs, eps_rel: OSQP stopping tolerances: primal in bound-scaled units (bounds are
-            ±1); dual relative to the largest term of the reduced gradient (both add).
+        eps_abs, eps_rel: OSQP's primal stopping tolerances, in bound-scaled units (bounds
+            are ±1): ``|C w - z| <= eps_abs + eps_rel max(|C w|, |z|)``, so a converged path
+            holds its bounds to about ``2e-4`` relative (under ``FEASIBLE_VIOLATION``).
+        eps_dual: the dual stopping tolerance, relative to the largest term of the reduced
+            gradient (``max(|P u|, |the state cost's part|, |C' y|)``; OSQP's default
+            ``1e-3``): the optimality of the converged iterate, not its feasibility.
         eps_pinf: tolerance of the primal infeasibility certificate.
         max_iter: iteration limit.
         check_every: iterations between residual checks.
         unrolled: ``lax.scan`` of ``max_iter`` iterations (differentiable) instead of a
             ``lax.while_loop``.
+        rho_ladder: rungs of the ρ ladder (odd): ``rho * rho_step**j``, ``|j| <= rho_ladder //
+            2``, one Riccati factorisation each, computed once and shared by every path and
+            iteration. At each check a path moves to the rung nearest OSQP's update
+            ``ρ sqrt((prim / scale) / (dual / scale))``; 1 keeps ρ fixed.
+        rho_step: ratio of neighbouring rungs (> 1).
     """
 
-    rho: float = 10.0
+    rho: float = 0.3
     rho_terminal: float = 30.0
     alpha: float = 1.6
     eps_abs: float = 1e-4
     eps_rel: float = 1e-4
+    eps_dual: float = 1e-3
     eps_pinf: float = 1e-5
     max_iter: int = 10000
     check_every: int = 10
     unrolled: bool = False
+    rho_ladder: int = 13
+    rho_step: float = 10.0 ** 0.5
+    rho_tolerance: float = 5.0
+    adapt_every: int = 1
+    anderson: int = 10
 
 
 DEFAULT_SETTINGS = Settings()
@@ -92,12 +116,15 @@ class WarmStart(NamedTuple):
     Attributes:
         z: ``(..., N, c)`` stage rows (scaled). y: ``(..., N, c)`` their multipliers (scaled).
         zN: ``(..., c_N)`` final rows. yN: ``(..., c_N)``.
+        rung: ``(...,)`` int, the rung of the ρ ladder each path was on (``None``: the
+            middle rung, ``Settings.rho``).
     """
 
     z: Array
     y: Array
     zN: Array
     yN: Array
+    rung: Array | None = None
 
 
 class ConstrainedSolution(NamedTuple):
@@ -109,11 +136,13 @@ class ConstrainedSolution(NamedTuple):
         iterations: ``(...,)`` ADMM iterations run.
         primal_residual, dual_residual: ``(...,)`` OSQP residuals at the end (scaled units).
         violation: ``(...,)`` largest bound violation, relative to the bound.
-        feasible: ``(...,)`` bool: converged and ``violation <= FEASIBLE_VIOLATION``.
+        feasible: ``(...,)`` bool: :func:`verdict` (converged and ``violation <=
+            FEASIBLE_VIOLATION``; from :func:`time_scale` also within the deviation bound).
         status: ``(...,)`` int: ``SOLVED``, ``MAX_ITER``, ``PRIMAL_INFEASIBLE``, ``NON_FINITE``.
         warm: ``WarmStart`` for the next solve.
         scale: ``(...,)`` time-scaling factor applied (1 unless from :func:`time_scale`); the
             samples are ``scale * dt`` apart.
+        reason: ``(...,)`` int, :func:`verdict`'s reason (``FEASIBLE`` or the failed part).
     """
 
     x: Array
@@ -127,6 +156,35 @@ class ConstrainedSolution(NamedTuple):
     status: Array
     warm: WarmStart
     scale: Array
+    reason: Array
+
+
+def verdict(status: ArrayLike, violation: ArrayLike, deviation: ArrayLike | None = None,
+            max_deviation: ArrayLike | None = None) -> tuple[Array, Array]:
+    """The one definition of feasible, and which part failed.
+
+    Args:
+        status: ``(...,)`` solver status (``SOLVED``, ``MAX_ITER``, ...).
+        violation: ``(...,)`` largest bound violation, relative to the bound.
+        deviation: ``(...,)`` the path's deviation (e.g. :func:`path_deviation`), or None.
+        max_deviation: ``()`` or ``(...,)`` its bound, or None (no deviation bound).
+
+    Returns:
+        ``feasible (...,)`` bool (converged, ``violation <= FEASIBLE_VIOLATION`` and, with a
+        bound, ``deviation <= max_deviation``) and ``reason (...,)`` int: ``FEASIBLE`` or the
+        first failed part (``NOT_CONVERGED``, ``INFEASIBLE``, ``NOT_FINITE``, ``OUT_OF_BOUNDS``,
+        ``DEVIATES``; :data:`VERDICT_NAMES`). Works on NumPy and JAX arrays, under ``jit``.
+    """
+    status, violation = jnp.asarray(status), jnp.asarray(violation)
+    bad_dev = jnp.zeros(status.shape, bool)
+    if deviation is not None and max_deviation is not None:
+        bad_dev = ~(jnp.asarray(deviation) <= jnp.asarray(max_deviation))
+    reason = jnp.select(
+        [status == MAX_ITER, status == PRIMAL_INFEASIBLE, status == NON_FINITE,
+         status != SOLVED, ~(violation <= FEASIBLE_VIOLATION), bad_dev],
+        [NOT_CONVERGED, INFEASIBLE, NOT_FINITE, NOT_CONVERGED, OUT_OF_BOUNDS, DEVIATES],
+        FEASIBLE)
+    return reason == FEASIBLE, reason.astype(jnp.int32)
 
 
 def status_messages(status: ArrayLike, names: dict[int, str] = STATUS_NAMES) -> list[str]:

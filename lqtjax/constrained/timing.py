@@ -11,12 +11,10 @@ from lqtjax.constrained.admm import _bounds, _cold, _one_dt, _prepare, _solution
 from lqtjax.constrained.limits import arrival
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
-    FEASIBLE_VIOLATION,
-    MAX_ITER,
-    SOLVED,
     ConstrainedSolution,
     Limits,
     Settings,
+    verdict,
 )
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights
@@ -32,9 +30,9 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     The reference keeps its samples and its period becomes ``s dt`` (the path stretched in time
     by ``s``; resample the result at ``dt`` if needed). A timing is feasible when the
     constrained solve with the terminal rows of :func:`arrival` (at the last sample and at rest
-    within ``tol`` at ``t_N``) finds an iterate that holds every bound to
-    ``FEASIBLE_VIOLATION`` (converged, or stopped at ``max_iter``: ``status`` tells) and, if
-    ``max_deviation`` is given, the deviation is at most ``max_deviation``: with
+    within ``tol`` at ``t_N``) is feasible by :func:`verdict` (converged, every bound held to
+    ``FEASIBLE_VIOLATION``) and, if ``max_deviation`` is given, the deviation is at most
+    ``max_deviation`` (``reason`` tells which part failed): with
     ``deviation="time"`` the time-aligned tracking error ``max_k |y_k - r_k|``, with
     ``deviation="path"`` the geometric one, ``max_k`` of the distance from ``y_k`` to the
     polyline through the samples ``r_0..r_N`` (a trajectory may lag its timing and still keep
@@ -43,7 +41,8 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     (``steps`` halvings, warm-started from the last feasible solve), so it is within a factor
     ``s_max**(2**-steps)`` above the smallest feasible factor if feasibility is monotone in
     ``s``. Paths infeasible even at ``s_max`` come back with ``scale = s_max`` and
-    ``feasible = False``.
+    ``feasible = False``. Each probe is warm-started from the last feasible one (its ADMM
+    variables and its rung of the ρ ladder).
 
     Returns:
         :class:`ConstrainedSolution` at the chosen factor (``scale``, per path).
@@ -61,18 +60,18 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     md = jnp.inf if max_deviation is None else max_deviation
     with jax.default_matmul_precision("highest"):
         out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
-                               pr.tgtN, _cold(pr.rows, B, N, pr.dtype),
+                               pr.tgtN, _cold(pr.rows, B, N, pr.dtype, settings),
                                jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
                                settings, steps, geometric)
     sol = _solution(out, viol, pr.system.D, pr.batch, s)
-    ok = _found(sol.status, sol.violation) & _deviation_ok(
-        sol.y, pr.r.reshape(sol.y.shape), md, geometric)
-    return sol._replace(feasible=ok)
+    dev = _deviation(sol.y, pr.r.reshape(sol.y.shape), geometric)
+    ok, reason = verdict(sol.status, sol.violation, dev, md)
+    return sol._replace(feasible=ok, reason=reason)
 
 
 def _found(status, viol):
-    """A feasible iterate was found: within the bounds, converged or stopped at max_iter."""
-    return ((status == SOLVED) | (status == MAX_ITER)) & (viol <= FEASIBLE_VIOLATION)
+    """A feasible iterate was found (:func:`verdict` without the deviation)."""
+    return verdict(status, viol)[0]
 
 
 def path_deviation(y: ArrayLike, r: ArrayLike) -> Array:
@@ -94,10 +93,14 @@ def path_deviation(y: ArrayLike, r: ArrayLike) -> Array:
     return jnp.max(lax.map(at, jnp.moveaxis(y, -2, 0)), axis=0)
 
 
-def _deviation_ok(y, r, md, geometric=False):
+def _deviation(y, r, geometric=False):
     if geometric:
-        return path_deviation(y, r) <= md
-    return jnp.max(jnp.linalg.norm(y - r, axis=-1), axis=-1) <= md
+        return path_deviation(y, r)
+    return jnp.max(jnp.linalg.norm(y - r, axis=-1), axis=-1)
+
+
+def _deviation_ok(y, r, md, geometric=False):
+    return _deviation(y, r, geometric) <= md
 
 
 @jax.jit(static_argnames=("settings", "steps", "geometric"))

@@ -172,7 +172,8 @@ def test_bounds_hold_on_random_paths_batched_and_warm_start():
     np.testing.assert_allclose(rev.u[::-1], sol.u, atol=1e-12)
     again = C.solve_constrained(system, W, refs, dt, limits, x0, warm_start=sol.warm)
     assert np.all(again.iterations <= 20) and np.all(again.iterations < sol.iterations)
-    np.testing.assert_allclose(again.x, sol.x, atol=1e-3 * np.abs(x).max())
+    # both converged to the stopping tolerances (dual 1e-3 relative): equal to about that
+    np.testing.assert_allclose(again.x, sol.x, atol=2e-3 * np.abs(x).max())
 
 
 @full

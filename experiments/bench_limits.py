@@ -1,0 +1,117 @@
+"""Speed of the hard limits: ``solve_constrained`` and ``time_scale`` per path, beside the
+unconstrained solve of the same problem (the baseline ratio), in one run.
+
+Case (issue 19): 6 axes, triple integrator (u = jerk), N = 500, dt = 0.01, random 5-waypoint
+paths at path speed ``--speed`` x vmax (vmax 0.8, amax 3, jmax 20), Q = 1e4, P = 1,
+``method="discrete"``. Rows: B = 1 and B = ``--batch`` (default 1024), float64 and float32;
+for each: the compile time (first call less the median), the median run time per call and per
+path, ADMM iterations (median, max), max_iter stops, and the ratio to ``lqt.solve`` (discrete,
+sequential) of the same references. ``time_scale`` at B = 1 and at ``--ts-batch`` paths.
+Prints a table and writes JSON (partial rows as it goes). Runs on whatever device JAX picks
+(``JAX_PLATFORMS=cpu`` for the CPU).
+
+    python experiments/bench_limits.py --out results/bench_limits.json [--batch 1024]
+        [--repeats 3] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import lqtjax as lqt  # noqa: E402
+from lqtjax import constrained as C  # noqa: E402
+from lqtjax.paths.references import random_waypoint_paths  # noqa: E402
+
+VMAX, AMAX, JMAX, DT, AXES = 0.8, 3.0, 20.0, 0.01, 6
+
+
+def _timed(fn, repeats):
+    t = time.perf_counter()
+    out = jax.block_until_ready(fn())
+    first = time.perf_counter() - t
+    runs = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = jax.block_until_ready(fn())
+        runs.append(time.perf_counter() - t)
+    med = statistics.median(runs)
+    return out, med, max(first - med, 0.0)
+
+
+def case(B, N, dtype, speed, repeats, what):
+    system = lqt.systems.triple_integrator(AXES, dtype=dtype)
+    limits = C.derivative_limits(system, vmax=VMAX, amax=AMAX, jmax=JMAX)
+    r = random_waypoint_paths(jax.random.PRNGKey(B + N), B, 5, AXES, DT, N, speed=speed * VMAX,
+                              extent=1.0, dtype=dtype)
+    W = lqt.Weights(Q=1e4, P=1.0)
+    x0 = jnp.zeros((B, system.n_states), dtype).at[:, :AXES].set(r[:, 0])
+    base = jax.jit(lambda r, x0: lqt.solve(system, W, r, DT, x0=x0, method="discrete",
+                                           strategy="sequential").u)
+    _, t_base, c_base = _timed(lambda: base(r, x0), repeats)
+    if what == "solve":
+        fn = lambda: C.solve_constrained(system, W, r, DT, limits, x0)  # noqa: E731
+    else:
+        fn = lambda: C.time_scale(system, W, r, DT, limits, x0)  # noqa: E731
+    sol, t, comp = _timed(fn, repeats)
+    it = np.asarray(sol.iterations)
+    return {
+        "what": what, "B": B, "N": N, "dtype": jnp.dtype(dtype).name, "axes": AXES,
+        "speed_x_vmax": speed, "device": jax.devices()[0].device_kind,
+        "compile_s": comp, "run_s": t, "per_path_ms": 1e3 * t / B,
+        "unconstrained_per_path_ms": 1e3 * t_base / B, "unconstrained_compile_s": c_base,
+        "ratio_to_unconstrained": t / t_base,
+        "median_iterations": float(np.median(it)), "max_iterations": int(it.max()),
+        "max_iter_stops": int(np.sum(np.asarray(sol.status) == C.MAX_ITER)),
+        "feasible": int(np.sum(np.asarray(sol.feasible))),
+        "max_violation": float(np.max(np.asarray(sol.violation))),
+        "median_scale": float(np.median(np.asarray(sol.scale))),
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("results/bench_limits.json"))
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--ts-batch", type=int, default=64)
+    ap.add_argument("--N", type=int, default=500)
+    ap.add_argument("--speed", type=float, default=1.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--dtypes", default="float64,float32")
+    ap.add_argument("--quick", action="store_true", help="N = 100, B = 1 and 8, 1 repeat")
+    a = ap.parse_args(argv)
+    N, Bs, ts_Bs, rep = a.N, (1, a.batch), (1, a.ts_batch), a.repeats
+    if a.quick:
+        N, Bs, ts_Bs, rep = 100, (1, 8), (1, 4), 1
+    rows = []
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    head = (f"{'what':11}{'B':>6}{'dtype':>9}{'ms/path':>10}{'x unc':>8}{'compile':>9}"
+            f"{'it med':>8}{'it max':>8}{'stops':>6}{'feas':>6}")
+    print(head)
+    for dt_name in a.dtypes.split(","):
+        dtype = jnp.dtype(dt_name)
+        for what, Bl in (("solve", Bs), ("time_scale", ts_Bs)):
+            for B in Bl:
+                row = case(B, N, dtype, a.speed, rep, what)
+                rows.append(row)
+                print(f"{what:11}{B:>6}{dt_name:>9}{row['per_path_ms']:>10.2f}"
+                      f"{row['ratio_to_unconstrained']:>8.1f}{row['compile_s']:>9.1f}"
+                      f"{row['median_iterations']:>8.0f}{row['max_iterations']:>8}"
+                      f"{row['max_iter_stops']:>6}{row['feasible']:>6}", flush=True)
+                a.out.write_text(json.dumps({
+                    "machine": platform.platform(), "jax": jax.__version__,
+                    "settings": C.DEFAULT_SETTINGS._asdict(), "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""ADMM convergence at default settings (adaptive ρ ladder, Anderson acceleration) on the paths
+of issue 19, against the dense QP; the one definition of feasible (constrained.verdict)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_constrained import _dense_qp
+
+import lqtjax as lqt
+from lqtjax import constrained as C
+from lqtjax.core.discretize import zoh
+from lqtjax.paths.references import random_waypoint_paths
+
+
+def _issue_family(dtype, B=3, N=100):
+    """The report of issue 19: 3 axes, triple integrator, 5 waypoints, speed 1, extent 1,
+    vmax 0.8, amax 3, jmax 20, Q = 1e4, P = 1 (the old fixed ρ stopped at max_iter on all)."""
+    system = lqt.systems.triple_integrator(3, dtype=dtype)
+    r = random_waypoint_paths(jax.random.PRNGKey(0), B, 5, 3, 0.01, N, speed=1.0, extent=1.0,
+                              dtype=dtype)
+    return system, lqt.Weights(Q=1e4, P=1.0), r, C.derivative_limits(system, vmax=0.8,
+                                                                       amax=3.0, jmax=20.0)
+
+
+@pytest.fixture(scope="module")
+def issue_solutions():
+    out = {}
+    for dtype in (jnp.float64, jnp.float32):
+        system, W, r, limits = _issue_family(dtype)
+        out[dtype] = (system, W, r, limits, C.solve_constrained(system, W, r, 0.01, limits))
+    return out
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32], ids=["float64", "float32"])
+def test_issue_paths_converge_at_default_settings(issue_solutions, dtype):
+    sol = issue_solutions[dtype][-1]
+    assert np.all(np.asarray(sol.status) == C.SOLVED), sol.status
+    assert np.all(np.asarray(sol.feasible)) and np.all(np.asarray(sol.reason) == C.FEASIBLE)
+    assert np.asarray(sol.iterations).max() <= 1000, sol.iterations
+    assert float(np.max(sol.violation)) <= C.FEASIBLE_VIOLATION
+
+
+def test_issue_path_equals_the_dense_qp(issue_solutions):
+    system, W, r, limits, sol = issue_solutions[jnp.float64]
+    r0 = np.asarray(r[0])
+    _, u = _dense_qp(system, W, r0, np.zeros(9), 0.01, limits)
+    # converged to the stopping tolerances (1e-4 primal, 1e-3 dual): u within 2 % of the
+    # optimum's peak, the cost within 1e-3 relative
+    np.testing.assert_allclose(sol.u[0, :-1], u, atol=2e-2 * np.abs(u).max())
+
+    def cost(u):
+        x = np.zeros(9)
+        Ad, Bd = (np.asarray(a) for a in zoh(system.A, system.B, 0.01))
+        J = 0.0
+        for k in range(u.shape[0]):
+            e = r0[k] - np.asarray(system.D) @ x
+            J += 0.01 / 2 * (1e4 * e @ e + u[k] @ u[k])
+            x = Ad @ x + Bd @ u[k]
+        return J
+
+    assert abs(cost(np.asarray(sol.u[0, :-1])) - cost(u)) <= 1e-3 * cost(u)
+
+
+def test_a_max_iter_stop_is_never_feasible():
+    system, W, r, limits = _issue_family(jnp.float64, B=2)
+    sol = C.solve_constrained(system, W, r, 0.01, limits, settings=C.Settings(max_iter=20))
+    assert np.all(np.asarray(sol.status) == C.MAX_ITER)
+    assert not np.any(np.asarray(sol.feasible))
+    assert np.all(np.asarray(sol.reason) == C.NOT_CONVERGED)
+
+
+def test_verdict_names_the_first_failed_part():
+    status = np.array([C.SOLVED, C.MAX_ITER, C.PRIMAL_INFEASIBLE, C.NON_FINITE, C.SOLVED,
+                       C.SOLVED, C.MAX_ITER])
+    viol = np.array([1e-4, 1e-4, 1e-4, np.nan, 2e-3, 1e-4, 2e-3])
+    dev = np.array([0.1, 0.1, 0.1, 0.1, 0.1, 0.3, 0.3])
+    ok, reason = C.verdict(status, viol, dev, 0.2)
+    assert np.asarray(ok).tolist() == [True] + [False] * 6
+    assert np.asarray(reason).tolist() == [C.FEASIBLE, C.NOT_CONVERGED, C.INFEASIBLE,
+                                           C.NOT_FINITE, C.OUT_OF_BOUNDS, C.DEVIATES,
+                                           C.NOT_CONVERGED]
+    ok, reason = C.verdict(status[:1], np.array([np.nan]))  # NaN violation is never feasible
+    assert not bool(ok[0]) and int(reason[0]) == C.OUT_OF_BOUNDS
+    assert set(C.VERDICT_NAMES) == {C.FEASIBLE, C.NOT_CONVERGED, C.INFEASIBLE, C.NOT_FINITE,
+                                    C.OUT_OF_BOUNDS, C.DEVIATES}
+
+
+def test_bad_settings():
+    system, W, r, limits = _issue_family(jnp.float64, B=1, N=10)
+    for bad, match in ((dict(rho_ladder=4), "rho_ladder"), (dict(rho_step=1.0), "rho_step"),
+                       (dict(rho=0.0), "rho must")):
+        with pytest.raises(ValueError, match=match):
+            C.solve_constrained(system, W, r, 0.01, limits, settings=C.Settings(**bad))
