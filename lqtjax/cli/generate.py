@@ -25,6 +25,7 @@ from lqtjax.cli.memory import (
     parse_size,
     solve_memory_bytes,
 )
+from lqtjax.cli.pipeline import DEVIATION_SHARE
 from lqtjax.files.atomic import AtomicFiles
 
 PREVIEW_REFERENCES = 4
@@ -123,6 +124,7 @@ def _weights(args, p: int, m: int) -> dict:
 
 
 LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
+EXIT_NOT_FEASIBLE = 3  # some paths are not feasible under the limits (files written, marked)
 
 
 def _limits(args, plant, p: int, m: int, dtype):
@@ -274,8 +276,15 @@ def _generate(args) -> int:
     start = time.perf_counter()
     dtype = np.float64 if args.x64 else np.float32
     W = lqt.Weights(Q=weights["q"], P=weights["p"], S=weights["s"])
+    if args.max_deviation is not None and not (math.isfinite(args.max_deviation)
+                                               and args.max_deviation > 0):
+        raise ValueError(f"--max-deviation must be a positive number, got {args.max_deviation}")
+    if args.max_deviation is not None and not any(getattr(args, k) for k in LIMIT_OPTIONS):
+        raise ValueError("--max-deviation applies to runs with limits (--vmax/--amax/--jmax/"
+                         "--umax); none was given")
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
-                                  dtype=dtype, limits=_limits(args, plant, p, m, dtype))
+                                  dtype=dtype, limits=_limits(args, plant, p, m, dtype),
+                                  max_deviation=args.max_deviation)
     flat = reference.reshape(-1, samples, p)
     if chunked:
         meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method,
@@ -330,9 +339,7 @@ def _generate(args) -> int:
         "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
         "peak_control": float(np.abs(res["u"]).max()),
-        **({"limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
-            "infeasible_paths": [inputs.path_ids[i] for i in np.flatnonzero(~res["feasible"])],
-            "max_violation": float(res["violation"].max())} if "feasible" in res else {}),
+        **(_limits_summary(args, res, inputs.path_ids) if "feasible" in res else {}),
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
         "preview_shows": preview, "exports": exports,
     }
@@ -343,7 +350,34 @@ def _generate(args) -> int:
                 "ros": {n + ".csv" for n in names} if "ros" in wanted else set()}
         summary["removed_from_earlier_run"] = remove_stale(out, keep, chunked=False)
     print(json.dumps(summary, indent=2))
+    if "feasible" in res and not np.all(res["feasible"]):
+        bad = np.flatnonzero(~res["feasible"])
+        why = sorted({lqt.constrained.VERDICT_NAMES[int(res["reason"][i])] for i in bad})
+        print(f"lqtjax generate: {len(bad)} of {len(res['feasible'])} paths not feasible "
+              f"({', '.join(why)}): {', '.join(inputs.path_ids[i] for i in bad[:10])}"
+              f"{' ...' if len(bad) > 10 else ''}; their files are written and marked in the "
+              f"summary (not_feasible). Slow their timing (waypoint t further apart, or a lower "
+              f"--speed), relax the limits or raise --max-deviation", file=sys.stderr)
+        return EXIT_NOT_FEASIBLE
     return 0
+
+
+def _limits_summary(args, res, path_ids) -> dict:
+    """The limits applied and, per path, the verdict, violation, deviation and its bound."""
+    import lqtjax as lqt
+
+    names = lqt.constrained.VERDICT_NAMES
+    bad = np.flatnonzero(~res["feasible"])
+    return {
+        "limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
+        "not_feasible": {path_ids[i]: names[int(res["reason"][i])] for i in bad},
+        "infeasible_paths": [path_ids[i] for i in bad],
+        "max_violation": float(res["violation"].max()),
+        "max_deviation_bound": (args.max_deviation if args.max_deviation is not None else
+                                f"{DEVIATION_SHARE:g} of each path's extent"),
+        "deviation": {path_ids[i]: float(d) for i, d in enumerate(res["deviation"])},
+        "admm_iterations_max": int(res["iterations"].max()),
+    }
 
 
 def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start):
@@ -430,6 +464,11 @@ def add_parser(sub) -> None:
                               "--method discrete; jerk needs --plant triple)")
     gen.add_argument("--umax", default=None, metavar="LIMIT",
                      help="hard limit on the input, one or one per input (--method discrete)")
+    gen.add_argument("--max-deviation", type=float, default=None, metavar="D",
+                     help="with limits: a path whose largest distance to its waypoint polyline "
+                          f"exceeds D (position units) is not feasible (default "
+                          f"{DEVIATION_SHARE:g} of the path's extent); paths not "
+                          f"feasible exit {EXIT_NOT_FEASIBLE}")
     gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
                      help="solve in chunks of B references under OUT/chunks with a manifest, "
                           "resumable (default: chunks only when the batch exceeds --max-memory)")

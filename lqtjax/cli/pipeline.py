@@ -125,8 +125,12 @@ class Solver(NamedTuple):
     shared: object
 
 
+DEVIATION_SHARE = 0.05  # default --max-deviation: this share of each path's extent
+
+
 def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
-                horizon: str = "finite", dtype=np.float32, limits=None) -> Solver:
+                horizon: str = "finite", dtype=np.float32, limits=None,
+                max_deviation: float | None = None) -> Solver:
     """A pure chunk solver for ``plant`` under ``weights``.
 
     ``solve_chunk(refs, x0=None)``: ``refs (b, N+1, p)``, ``x0 (b, n)`` or None (at rest on
@@ -141,8 +145,12 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
     the chunk is solved under those hard limits by :func:`lqtjax.solve_constrained`: ``x, u, y``
     are the constrained solution, ``f = u - G x`` with the unconstrained gain ``G`` (the law
     ``u_k = G_k x_k + f_k`` reproduces the constrained trajectory), ``h`` and ``du`` are zeros,
-    ``cost`` is ``J_d`` of the constrained solution, and ``feasible (b,)``, ``violation (b,)``,
-    ``iterations (b,)`` come with it (``status`` is the constrained solver's).
+    ``cost`` is ``J_d`` of the constrained solution, and ``feasible (b,)``, ``reason (b,)``
+    (:func:`lqtjax.constrained.verdict`), ``violation (b,)``, ``iterations (b,)``,
+    ``deviation (b,)`` (the largest distance of ``y`` to the polyline through the reference
+    samples, :func:`lqtjax.constrained.path_deviation`) and ``max_deviation (b,)`` (its bound:
+    ``max_deviation``, default ``DEVIATION_SHARE`` of the path's extent, the largest range of
+    one axis) come with it (``status`` is the constrained solver's).
     """
     import jax.numpy as jnp
 
@@ -173,10 +181,17 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
         cost = 0.5 * np.einsum("bi,ij,bj->b", e[:, -1], S, e[:, -1]) + 0.5 * dt * (
             np.einsum("bki,ij,bkj->b", e[:, :-1], Q, e[:, :-1])
             + np.einsum("bki,ij,bkj->b", u[:, :-1], P, u[:, :-1]))
+        dev = np.asarray(lqt.constrained.path_deviation(con.y, refs))
+        extent = np.max(np.ptp(np.asarray(refs), axis=1), axis=-1)
+        bound = (DEVIATION_SHARE * extent if max_deviation is None
+                 else np.full(dev.shape, max_deviation)).astype(dev.dtype)
+        ok, reason = lqt.constrained.verdict(con.status, con.violation, dev, bound)
         return {"x": x, "u": u, "y": y, "h": np.zeros_like(x), "cost": cost,
                 "status": np.asarray(con.status), "f": u - np.einsum("kmn,bkn->bkm", G, x),
-                "du": np.zeros_like(u), "feasible": np.asarray(con.feasible),
-                "violation": np.asarray(con.violation), "iterations": np.asarray(con.iterations)}
+                "du": np.zeros_like(u), "feasible": np.asarray(ok),
+                "reason": np.asarray(reason), "violation": np.asarray(con.violation),
+                "iterations": np.asarray(con.iterations), "deviation": dev,
+                "max_deviation": bound}
 
     def solve_chunk(refs, x0=None) -> dict:
         refs = jnp.asarray(refs, dtype)

@@ -484,9 +484,17 @@ def test_hard_limits_from_the_command_line(tmp_path, capsys):
     vmax, amax = 0.6, 2.0
     assert np.abs(free["x"][..., 2:]).max() > 1.2 * vmax or np.abs(free["u"]).max() > 1.2 * amax
     capsys.readouterr()
-    assert cli.main([*common, "--out", str(out), "--vmax", str(vmax), "--amax", str(amax)]) == 0
+    # the example is timed at unit speed, faster than vmax = 0.6 allows: the limited paths lag
+    # and cut corners by more than 5 % of their extent, so they are reported (exit 3), while
+    # the limits themselves hold
+    limited = [*common, "--vmax", str(vmax), "--amax", str(amax)]
+    assert cli.main([*limited, "--out", str(out)]) == 3
     summary = json.loads(capsys.readouterr().out)
-    assert summary["infeasible_paths"] == [] and summary["max_violation"] <= 1e-3
+    assert set(summary["not_feasible"].values()) == {"deviation above the bound"}
+    assert summary["max_violation"] <= 1e-3
+    assert cli.main([*limited, "--out", str(out), "--max-deviation", "1"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["not_feasible"] == {} and summary["max_violation"] <= 1e-3
     got = np.load(out / "trajectories.npz")
     assert got["feasible"].all()
     tol = 1e-3
@@ -496,6 +504,49 @@ def test_hard_limits_from_the_command_line(tmp_path, capsys):
     G = got["G"]
     np.testing.assert_allclose(got["f"] + np.einsum("kmn,bkn->bkm", G, got["x"]), got["u"],
                                atol=1e-5)
+
+
+def _polyline_distance(y, w):
+    """max over the points y (K, p) of the distance to the polyline through w (W, p)."""
+    a, d = w[:-1], np.diff(w, axis=0)
+    dd = np.maximum((d * d).sum(-1), 1e-300)
+    t = np.clip(((y[:, None] - a) * d).sum(-1) / dd, 0, 1)
+    return np.sqrt(((y[:, None] - a - t[..., None] * d) ** 2).sum(-1)).min(1).max()
+
+
+def test_corner_cutting_is_not_feasible(tmp_path, capsys):
+    """Waypoints timed 4x faster than the limits allow: the limited path cuts the corner; it
+    is reported not feasible (deviation), named on stderr, exit 3; the deviation written equals
+    the distance of the written samples to the waypoints' polyline."""
+    src = tmp_path / "fast.csv"
+    src.write_text("path_id,t,x,y\nslow,0,0,0\nslow,2,1,0\nslow,4,1,1\n"
+                   "fast,0,0,0\nfast,0.5,1,0\nfast,1,1,1\n")
+    out = tmp_path / "out"
+    code = cli.main(["generate", "--input", str(src), "--dt", "2e-2", "--method", "discrete",
+                     "--q", "1e4", "--no-progress", "--vmax", "1", "--amax", "3",
+                     "--hold", "2", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert code == 3
+    assert "1 of 2 paths not feasible (deviation above the bound): fast" in cap.err
+    summary = json.loads(cap.out)
+    assert summary["not_feasible"] == {"fast": "deviation above the bound"}
+    got = np.load(out / "trajectories.npz")
+    w = {"slow": np.array([[0, 0], [1, 0], [1, 1.0]]), "fast": np.array([[0, 0], [1, 0], [1, 1.0]])}
+    for i, pid in enumerate(["slow", "fast"]):
+        dev = _polyline_distance(got["y"][i], w[pid])
+        np.testing.assert_allclose(summary["deviation"][pid], dev, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(got["deviation"][i], dev, rtol=1e-4, atol=1e-6)
+    assert summary["deviation"]["fast"] > 0.05 > summary["deviation"]["slow"]
+    assert got["feasible"].tolist() == [True, False]
+    # a looser bound accepts it; a bad bound is refused before anything is written
+    capsys.readouterr()
+    assert cli.main(["generate", "--input", str(src), "--dt", "2e-2", "--method", "discrete",
+                     "--no-progress", "--vmax", "1", "--amax", "3", "--hold", "2",
+                     "--max-deviation", "1", "--out", str(tmp_path / "loose")]) == 0
+    assert cli.main(["generate", "--input", str(src), "--max-deviation", "-1",
+                     "--vmax", "1", "--method", "discrete", "--out", str(tmp_path / "bad")]) == 2
+    assert "--max-deviation must be a positive number" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
 
 
 SUSPICIOUS = """path_id,t,x,y
