@@ -70,3 +70,15 @@ def pytest_runtest_teardown(item, nextitem):
 
         jax.clear_caches()
         gc.collect()
+
+
+def pytest_collection_modifyitems(config, items):
+    """``@pytest.mark.long`` tests run only with LQTJAX_LONG=1 (make test-long)."""
+    if os.environ.get("LQTJAX_LONG") == "1":
+        return
+    import pytest
+
+    skip = pytest.mark.skip(reason="long profile: LQTJAX_LONG=1 (make test-long)")
+    for item in items:
+        if "long" in item.keywords:
+            item.add_marker(skip)

@@ -16,7 +16,12 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ["01_batch_trajectories", "02_tune_computed_torque", "03_tune_hydraulic"]
+# 02 and 03 (the tuning notebooks, 2-4 min each on 2 cores) run in make test-long; the default
+# suite runs 01 and checks the tuning they show in tests/tuning (gradients against finite
+# differences, the optax loop) and tests/cli/test_tune_cli.py
+NAMES = ["01_batch_trajectories",
+         pytest.param("02_tune_computed_torque", marks=pytest.mark.long),
+         pytest.param("03_tune_hydraulic", marks=pytest.mark.long)]
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +36,7 @@ def jupyter_path(tmp_path_factory):
 
 
 def test_notebooks_are_committed_without_outputs():
-    for name in NAMES:
+    for name in (n if isinstance(n, str) else n.values[0] for n in NAMES):
         nb = nbformat.read(NOTEBOOKS / f"{name}.ipynb", as_version=4)
         nbformat.validate(nb)
         assert nb.metadata["kernelspec"]["name"] == "python3"

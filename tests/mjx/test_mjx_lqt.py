@@ -176,7 +176,7 @@ def arm():
     return mp.hydraulic_plant("hydraulic_arm", site=None, dt=DT)  # no site: a cheaper compile
 
 
-@pytest.mark.slow
+@pytest.mark.long  # 170 s; the hydraulic tuning gradient of tests/tuning stays in the default
 def test_hydraulic_gradient_wrt_weights_matches_finite_differences(arm):
     r = _joint_references(400, DT)
 
