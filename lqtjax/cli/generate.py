@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lqtjax.cli import rest
 from lqtjax.cli.inputs import DEFAULT_DT, check_dt, check_x0, read_inputs
 from lqtjax.cli.memory import (
     _chunk_plan,
@@ -69,6 +70,7 @@ def _check_options(args) -> None:
         if v is not None and not (math.isfinite(v) and (v > 0 if name == "speed" else v >= 0)):
             raise ValueError(f"--{name} must be a finite number {'>' if name == 'speed' else '>='}"
                              f" 0, got {v}")
+    rest.check_options(args)
 
 
 def plot_overview(t, y, reference, path, *, title: str) -> str:
@@ -176,9 +178,19 @@ def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, i
                         formats.write_csv(f, formats.path_table(arrays, b, names))
                     else:
                         formats.write_json(f, {"path_id": inputs.path_ids[b],
+                                               **_settle_of(arrays, b),
                                                **formats.path_table(arrays, b, names)})
         written[kind] = str(folder)
     return written
+
+
+def _settle_of(arrays: dict, b: int) -> dict:
+    """Path ``b``'s ``settle_time`` [s] (None if not at rest) and ``settled`` (``--end rest``)."""
+    if "settle_time" not in arrays:
+        return {}
+    settled = bool(arrays["settled"][b])
+    return {"settle_time": float(arrays["settle_time"][b]) if settled else None,
+            "settled": settled}
 
 
 def _earlier_run(out: Path) -> bool:
@@ -244,8 +256,7 @@ def _generate(args) -> int:
     inputs = read_inputs(args)
     for warning in inputs.source.get("warnings", []):  # also in the summary and metadata.json
         print(f"lqtjax generate: warning: {warning}", file=sys.stderr)
-    reference, dt = inputs.reference, inputs.dt
-    *batch, samples, p = reference.shape
+    dt, p = inputs.dt, inputs.reference.shape[-1]
     import jax
 
     if args.x64:
@@ -253,6 +264,11 @@ def _generate(args) -> int:
     plant = pipeline.plant(args.plant, inputs.axes, args.unit)
     n, m = plant.system.n_states, plant.system.n_inputs
     weights = _weights(args, p, m)
+    settle = rest.plan(args, plant, weights, dt)  # None: --end moving
+    if settle is not None:
+        inputs = rest.extend(inputs, settle.steps)
+    reference = inputs.reference
+    *batch, samples, p = reference.shape
     x0 = inputs.x0
     if x0 is not None:
         x0 = check_x0(x0, tuple(batch), n, f"--input {args.input}")
@@ -277,12 +293,14 @@ def _generate(args) -> int:
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
                                   dtype=dtype, limits=_limits(args, plant, p, m, dtype))
     flat = reference.reshape(-1, samples, p)
+    meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
+                             weights=weights, n_samples=samples, source=inputs.source,
+                             dtype=np.dtype(dtype).name,
+                             extra={"path_ids": inputs.path_ids, "batch_shape": list(batch),
+                                    **rest.settings(settle, plant)})
     if chunked:
-        meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method,
-                                 horizon=args.horizon, weights=weights, n_samples=samples,
-                                 source=inputs.source, dtype=np.dtype(dtype).name,
-                                 extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
-        return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start)
+        return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start,
+                                 plant, settle)
     res = solver.solve_chunk(flat, x0)
     shared = solver.shared()
     point = interpolate.at_samples(interpolate.Trajectory(
@@ -291,14 +309,15 @@ def _generate(args) -> int:
     solve_s = time.perf_counter() - start
 
     start = time.perf_counter()
-    mask = inputs.mask.reshape(-1, samples)
+    mask = inputs.mask.reshape(-1, samples)  # each path's own samples, to its last waypoint
     arrays = {"t": dt * np.arange(samples), **res, "G": shared["G"], "reference": flat,
               "mask": mask, "length": inputs.length.reshape(-1)}
+    if settle is not None:  # the exports run on to rest
+        at_rest = rest.come_to_rest(point, res["x"], res["u"], plant, flat,
+                                    inputs.scale.reshape(-1), arrays["length"], dt)
+        arrays.update(rest.arrays(at_rest, arrays["length"], samples))
+        _report_rest(meta, arrays, inputs.path_ids, settle)
     names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
-    meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
-                             weights=weights, n_samples=samples, source=inputs.source,
-                             dtype=np.dtype(dtype).name,
-                             extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
     err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
     title = f"LQT, {plant.name} plant: path {inputs.path_ids[0]}"
     with AtomicFiles(out) as files:
@@ -322,7 +341,7 @@ def _generate(args) -> int:
     write_s = time.perf_counter() - start
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
-        "warnings": inputs.source.get("warnings", []),
+        "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
         "references": n_refs, "samples": samples, "axes": p, "axis_names": inputs.axes,
         "dt": dt, "plant": plant.name, "method": args.method, "horizon": args.horizon,
         **{k: v.tolist() for k, v in weights.items()},
@@ -330,6 +349,7 @@ def _generate(args) -> int:
         "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
         "peak_control": float(np.abs(res["u"]).max()),
+        **_rest_summary(meta),
         **({"limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
             "infeasible_paths": [inputs.path_ids[i] for i in np.flatnonzero(~res["feasible"])],
             "max_violation": float(res["violation"].max())} if "feasible" in res else {}),
@@ -346,20 +366,47 @@ def _generate(args) -> int:
     return 0
 
 
-def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start):
-    """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run."""
+def _report_rest(meta: dict, arrays: dict, path_ids, settle) -> None:
+    """Warn of the paths not at rest; their settle times and the warnings into ``meta``."""
+    found, warnings = rest.report(arrays, path_ids, settle)
+    rest.warn(warnings)
+    meta.update(found, settle_warnings=warnings)
+
+
+def _rest_summary(meta: dict) -> dict:
+    keys = ("end", "settle_time", "max_settle_time", "unsettled_paths")
+    window = {"settle_window": meta["settle"]["window"]} if "settle" in meta else {}
+    return {**{k: meta[k] for k in keys if k in meta}, **window}
+
+
+def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start, plant,
+                      settle):
+    """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run.
+
+    With ``--end rest`` each chunk finds where its paths come to rest, as the one-piece run
+    does, from the chunk's own solution (the references do not interact)."""
     from lqtjax import batch as lqt_batch
+    from lqtjax.paths import trajectory as interpolate
 
     earlier = _earlier_run(out)
     samples = flat.shape[1]
     mask = inputs.mask.reshape(-1, samples)
     length = inputs.length.reshape(-1)
-    extras = (mask, length) if x0 is None else (mask, length, x0)
+    extras = (mask, length) if settle is None else (mask, length, inputs.scale.reshape(-1))
+    extras += () if x0 is None else (x0,)
 
-    def solve_chunk(refs, mask_c, length_c, *x0_c):  # refs: sharded over the local devices
+    def solve_chunk(refs, mask_c, length_c, *more):  # refs: sharded over the local devices
+        scale_c, x0_c = (more[:1], more[1:]) if settle is not None else ((), more)
         res = dict(solver.solve_chunk(refs, *x0_c))
-        return {**res, **solver.shared(), "reference": np.asarray(refs),
-                "mask": np.asarray(mask_c), "length": np.asarray(length_c)}
+        found = {"mask": np.asarray(mask_c), "length": np.asarray(length_c)}
+        if settle is not None:
+            point = interpolate.at_samples(interpolate.Trajectory(
+                solver.shared()["t"], res["x"], res["u"], res["du"],
+                np.asarray(args.method == "discrete"), plant.system))
+            at_rest = rest.come_to_rest(point, res["x"], res["u"], plant, refs,
+                                        np.asarray(scale_c[0]), found["length"], inputs.dt)
+            found = rest.arrays(at_rest, found["length"], samples)
+        return {**res, **solver.shared(), "reference": np.asarray(refs), **found}
 
     out.mkdir(parents=True, exist_ok=True)
     manifest = lqt_batch.run_chunks(
@@ -367,17 +414,22 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         shared=("t", "G"), progress=not args.no_progress, shard=True,
         resume=not args.no_resume)
     solve_s = time.perf_counter() - start
+    meta = dict(meta)  # the settings hashed into the digest, and now what came of them
+    if settle is not None and manifest.complete:
+        found = lqt_batch.load_results(out, ["settled", "settle_time", "rest_ratio"])
+        _report_rest(meta, found, inputs.path_ids, settle)
     with AtomicFiles(out) as files:
         with open(files.stage("metadata.json"), "w") as f:
             json.dump(meta, f, indent=2)
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
-        "warnings": inputs.source.get("warnings", []),
+        "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
         "references": int(flat.shape[0]), "samples": samples, "chunked": True,
         "chunk_size": plan.chunk_size, "chunks": plan.n_chunks,
         "complete": bool(getattr(manifest, "complete", True)),
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
         "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
+        **_rest_summary(meta),
     }
     if earlier:
         summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True)
@@ -402,6 +454,18 @@ def add_parser(sub) -> None:
                           "column sets it per waypoint)")
     gen.add_argument("--hold", type=float, default=0.0,
                      help="hold the last points this long [s] after the longest path ends (0)")
+    gen.add_argument("--end", choices=rest.ENDS, default="rest",
+                     help="rest (default): each path's exports run on past its last waypoint "
+                          "until the robot is at rest on it: on every axis position within "
+                          "1e-3 L, speed 1e-3 L/s, acceleration 1e-2 L/s^2 and, for --plant "
+                          "triple, jerk 1e-1 L/s^3 (L: the largest max - min over the axes of "
+                          "the path's waypoints), solved over a settle window held at the "
+                          "last waypoint (settle_time per path in the npz, JSON and summary); "
+                          "moving: stop at the last waypoint, moving (as before)")
+    gen.add_argument("--settle-window", type=float, default=None, metavar="SECONDS",
+                     help="with --end rest: the window after the longest path (and --hold) "
+                          "ends (default: 10 / the slowest decay rate of the closed loop, at "
+                          "most 60 s)")
     gen.add_argument("--plant", default="double",
                      help="double (double integrator per axis, default), triple (jerk input: "
                           "continuous acceleration), hydraulic (the §6 servo per axis) or a "

@@ -157,6 +157,7 @@ class Inputs(NamedTuple):
     path_ids: list[str]  # one per reference (flattened batch order)
     axes: list[str]
     source: dict
+    scale: np.ndarray  # (...) float64: L of each path's waypoints (lqtjax.paths.settle.scale)
 
 
 def waypoint_warnings(table, dt: float, *, speed=None, dwell: float = 0.0) -> list[str]:
@@ -192,7 +193,7 @@ def waypoint_warnings(table, dt: float, *, speed=None, dwell: float = 0.0) -> li
 
 def _waypoint_inputs(path: Path, suffix: str, args, data=None) -> Inputs:
     from lqtjax.files import formats
-    from lqtjax.paths import waypoints
+    from lqtjax.paths import settle, waypoints
 
     read = {".csv": formats.read_csv, ".json": formats.read_json}.get(suffix)
     table = read(path) if read else formats.read_npz_waypoints(path, data)
@@ -210,8 +211,9 @@ def _waypoint_inputs(path: Path, suffix: str, args, data=None) -> Inputs:
               "timing": "time stamps" if table.timed else f"speed {args.speed:g}",
               "dwell": args.dwell, "hold": args.hold,
               "warnings": waypoint_warnings(table, dt, speed=args.speed, dwell=args.dwell)}
+    scale = np.array([settle.scale(p.points) for p in table.paths])
     return Inputs(batch.reference, batch.mask, batch.length, dt, None, table.path_ids,
-                  table.axes, source)
+                  table.axes, source, scale)
 
 
 def read_inputs(args) -> Inputs:
@@ -224,7 +226,8 @@ def read_inputs(args) -> Inputs:
         ref = np.asarray(builtin_references(dt), np.float64)
         source = {"path": None, "format": "built-in §5 batch (lines + circular arcs, unit speed)"}
         return Inputs(ref, np.ones(ref.shape[:-1], bool), np.full(ref.shape[0], ref.shape[1]),
-                      dt, None, [str(b) for b in range(ref.shape[0])], ["x", "y"], source)
+                      dt, None, [str(b) for b in range(ref.shape[0])], ["x", "y"], source,
+                      _scales(ref))
     path = Path(args.input)
     suffix = path.suffix.lower()
     if suffix not in (".npz", ".csv", ".json"):
@@ -259,4 +262,11 @@ def _dense_inputs(path: Path, args, data: dict) -> Inputs:
     length = np.full(tuple(batch), samples)
     source = {"path": str(path), "format": "npz dense references"}
     return Inputs(ref, np.ones(ref.shape[:-1], bool), length, dt, x0,
-                  [str(b) for b in range(math.prod(batch))], axes, source)
+                  [str(b) for b in range(math.prod(batch))], axes, source, _scales(ref))
+
+
+def _scales(ref: np.ndarray) -> np.ndarray:
+    """``L`` of each dense reference ``(..., N+1, p)``: its samples are its waypoints."""
+    from lqtjax.paths import settle
+
+    return settle.scale(ref)

@@ -56,10 +56,16 @@ def test_generate_from_file(tmp_path):
     assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(out),
                      "--method", "discrete", "--q", "100"]) == 0
     data = np.load(out / "trajectories.npz")
-    assert data["x"].shape == (3, 201, 4) and str(data["method"]) == "discrete"
-    sol = lqt.solve(lqt.systems.double_integrator(2), lqt.Weights(100.0, 1.0), jnp.asarray(ref),
-                    5e-3, lqt.rest_state(lqt.systems.double_integrator(2), ref[:, 0]),
-                    method="discrete")
+    # --end rest (the default) solves past the 201 samples, holding the last one for the
+    # settle window: the input is the first 201 samples of the solved reference
+    samples = len(data["t"])
+    assert samples > 201 and data["x"].shape == (3, samples, 4)
+    assert str(data["method"]) == "discrete"
+    np.testing.assert_array_equal(data["reference"][:, :201], ref)
+    np.testing.assert_array_equal(data["reference"][:, 201:], ref[:, -1:].repeat(samples - 201, 1))
+    sol = lqt.solve(lqt.systems.double_integrator(2), lqt.Weights(100.0, 1.0),
+                    jnp.asarray(data["reference"]), 5e-3,
+                    lqt.rest_state(lqt.systems.double_integrator(2), ref[:, 0]), method="discrete")
     np.testing.assert_allclose(data["y"], sol.y, rtol=1e-6, atol=1e-6)
 
 
@@ -228,7 +234,11 @@ def test_any_number_of_axes(tmp_path, capsys, shape):
     assert summary["preview_shows"].startswith("position, velocity, acceleration and control")
     assert summary["max_path_error"] < 0.1
     data = np.load(out / "trajectories.npz")
-    assert data["y"].shape == shape and data["x"].shape == (*batch, n, 2 * p)
+    # --end rest (the default) holds the last sample for the settle window after the n given
+    samples = len(data["t"])
+    assert samples > n and data["y"].shape == (*batch, samples, p)
+    assert data["x"].shape == (*batch, samples, 2 * p)
+    np.testing.assert_array_equal(data["reference"][..., :n, :], _line(n, p, tuple(batch)))
     assert sorted(os.listdir(out)) == sorted(generate.OUTPUTS)
     assert (out / "preview.png").stat().st_size > 1000
     for name in generate.OUTPUTS:
@@ -316,12 +326,13 @@ def test_signal_during_write(tmp_path, old_out, name, code, message, where):
     else:  # the signal waits until all outputs are renamed into place: all new, no temporaries
         assert sorted(os.listdir(old_out)) == sorted(generate.OUTPUTS)
         assert all((old_out / name).read_bytes() != OLD for name in generate.OUTPUTS)
-        assert np.load(old_out / "trajectories.npz")["y"].shape == (3, 201, 2)
+        y = np.load(old_out / "trajectories.npz")["y"]  # 201 samples, then the settle window
+        assert y.shape[0] == 3 and y.shape[1] > 201 and y.shape[2] == 2
 
 
 # --- waypoints in, trajectories out (issue 10) -------------------------------------------------
-# The example's paths end at 1.0, 0.8 and 0.7 s: at dt = 5e-3 the batch is (3, 201, 2), the
-# shape of _line(), so these runs reuse the compiled solve of the tests above.
+# The example's paths end at 1.0, 0.8 and 0.7 s: at dt = 5e-3 they are 201, 161 and 141 samples
+# long, and --end rest (the default) solves them over 201 samples and the settle window.
 
 EXAMPLE_DT = "5e-3"
 
@@ -339,11 +350,13 @@ def test_example_csv_end_to_end(example_run):
     _, data = example_run
     table = formats.read_csv(formats.example_waypoints())
     t = data["t"]
-    assert data["reference"].shape == (3, 201, 2)
+    assert data["reference"].shape == (3, len(t), 2) and len(t) > 201  # and the settle window
     for b, path in enumerate(table.paths):  # straight lines between the timed waypoints
         want = np.stack([np.interp(t, path.t, path.points[:, j]) for j in range(2)], -1)
         np.testing.assert_allclose(data["reference"][b], want, atol=1e-12)
-    np.testing.assert_array_equal(data["length"], [201, 161, 141])  # 1.0, 0.8, 0.7 s
+    np.testing.assert_array_equal(data["path_length"], [201, 161, 141])  # 1.0, 0.8, 0.7 s
+    # the exports run on to rest (tests/cli/test_rest.py checks where)
+    assert (data["length"] > data["path_length"]).all() and data["settled"].all()
     np.testing.assert_array_equal(data["mask"].sum(axis=1), data["length"])
     # the outputs against a direct solve with the per-axis weights
     system = lqt.systems.double_integrator(2)
@@ -352,7 +365,7 @@ def test_example_csv_end_to_end(example_run):
                     lqt.rest_state(system, ref[:, 0]))
     for name in ("x", "u", "y", "h", "cost"):
         np.testing.assert_allclose(data[name], getattr(sol, name), rtol=1e-5, atol=1e-5)
-    assert data["G"].shape == (201, 2, 4)
+    assert data["G"].shape == (len(t), 2, 4)
     np.testing.assert_allclose(data["f"], data["u"] - np.einsum("kmn,bkn->bkm", data["G"],
                                                                 data["x"]), atol=1e-5)
 
@@ -403,10 +416,11 @@ def test_plant_file(tmp_path):
     ref = jnp.asarray(data["reference"], jnp.float32)
     sol = lqt.solve(hyd, lqt.Weights(Q=1e4, P=1e-2), ref, 5e-3, lqt.rest_state(hyd, ref[:, 0]))
     np.testing.assert_allclose(data["y"], sol.y, rtol=1e-5, atol=1e-5)
-    assert data["x"].shape == (3, 201, 6)
+    assert data["x"].shape == (3, len(data["t"]), 6)  # 201 samples and the settle window
     ros = formats.read_table_csv(out / "ros" / "corner.csv")
     assert ros["accelerations.x"][0] == 0.0
-    np.testing.assert_allclose(ros["accelerations.x"], data["x"][0, :, 4], atol=1e-4)
+    n = int(data["length"][0])  # to rest
+    np.testing.assert_allclose(ros["accelerations.x"], data["x"][0, :n, 4], atol=1e-4)
 
 
 @pytest.mark.parametrize("text, option, message", [
@@ -462,7 +476,8 @@ def test_chunked_equals_whole_and_resumes(tmp_path, example_run, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["chunked"] and summary["complete"] and summary["chunk_size"] == 2
     got = batch.load_results(out)
-    for name in ("reference", "mask", "length", "x", "u", "f", "h", "cost", "G", "t"):
+    for name in ("reference", "mask", "length", "path_length", "settle_time", "x", "u", "f",
+                 "h", "cost", "G", "t"):
         np.testing.assert_allclose(got[name], want[name], rtol=1e-6, atol=1e-6, err_msg=name)
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "chunks").iterdir()}
     assert cli.main(argv) == 0  # resume: everything is finished already
