@@ -2,7 +2,9 @@
 
 The input comes through :mod:`lqtjax.cli.inputs`, the solve through :mod:`lqtjax.cli.pipeline`
 (in one piece, or in chunks planned by :mod:`lqtjax.cli.memory` and run by :mod:`lqtjax.batch`),
-the files through :mod:`lqtjax.files`.
+the files through :mod:`lqtjax.files`. By default every path's exports run on past its last
+waypoint until it is at rest there (:mod:`lqtjax.cli.rest`: the settle window, the tolerances
+and the cut); ``--end moving`` stops them at the last waypoint.
 """
 
 from __future__ import annotations
@@ -178,19 +180,10 @@ def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, i
                         formats.write_csv(f, formats.path_table(arrays, b, names))
                     else:
                         formats.write_json(f, {"path_id": inputs.path_ids[b],
-                                               **_settle_of(arrays, b),
+                                               **rest.per_path(arrays, b),
                                                **formats.path_table(arrays, b, names)})
         written[kind] = str(folder)
     return written
-
-
-def _settle_of(arrays: dict, b: int) -> dict:
-    """Path ``b``'s ``settle_time`` [s] (None if not at rest) and ``settled`` (``--end rest``)."""
-    if "settle_time" not in arrays:
-        return {}
-    settled = bool(arrays["settled"][b])
-    return {"settle_time": float(arrays["settle_time"][b]) if settled else None,
-            "settled": settled}
 
 
 def _earlier_run(out: Path) -> bool:
@@ -313,10 +306,9 @@ def _generate(args) -> int:
     arrays = {"t": dt * np.arange(samples), **res, "G": shared["G"], "reference": flat,
               "mask": mask, "length": inputs.length.reshape(-1)}
     if settle is not None:  # the exports run on to rest
-        at_rest = rest.come_to_rest(point, res["x"], res["u"], plant, flat,
-                                    inputs.scale.reshape(-1), arrays["length"], dt)
-        arrays.update(rest.arrays(at_rest, arrays["length"], samples))
-        _report_rest(meta, arrays, inputs.path_ids, settle)
+        arrays.update(rest.arrays(point, res, plant, flat, inputs.scale.reshape(-1),
+                                  arrays["length"], dt))
+        rest.record(meta, arrays, inputs.path_ids, settle)
     names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
     err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
     title = f"LQT, {plant.name} plant: path {inputs.path_ids[0]}"
@@ -349,7 +341,7 @@ def _generate(args) -> int:
         "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
         "peak_control": float(np.abs(res["u"]).max()),
-        **_rest_summary(meta),
+        **rest.summary(meta),
         **({"limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
             "infeasible_paths": [inputs.path_ids[i] for i in np.flatnonzero(~res["feasible"])],
             "max_violation": float(res["violation"].max())} if "feasible" in res else {}),
@@ -364,19 +356,6 @@ def _generate(args) -> int:
         summary["removed_from_earlier_run"] = remove_stale(out, keep, chunked=False)
     print(json.dumps(summary, indent=2))
     return 0
-
-
-def _report_rest(meta: dict, arrays: dict, path_ids, settle) -> None:
-    """Warn of the paths not at rest; their settle times and the warnings into ``meta``."""
-    found, warnings = rest.report(arrays, path_ids, settle)
-    rest.warn(warnings)
-    meta.update(found, settle_warnings=warnings)
-
-
-def _rest_summary(meta: dict) -> dict:
-    keys = ("end", "settle_time", "max_settle_time", "unsettled_paths")
-    window = {"settle_window": meta["settle"]["window"]} if "settle" in meta else {}
-    return {**{k: meta[k] for k in keys if k in meta}, **window}
 
 
 def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start, plant,
@@ -403,9 +382,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
             point = interpolate.at_samples(interpolate.Trajectory(
                 solver.shared()["t"], res["x"], res["u"], res["du"],
                 np.asarray(args.method == "discrete"), plant.system))
-            at_rest = rest.come_to_rest(point, res["x"], res["u"], plant, refs,
-                                        np.asarray(scale_c[0]), found["length"], inputs.dt)
-            found = rest.arrays(at_rest, found["length"], samples)
+            found = rest.arrays(point, res, plant, refs, scale_c[0], found["length"], inputs.dt)
         return {**res, **solver.shared(), "reference": np.asarray(refs), **found}
 
     out.mkdir(parents=True, exist_ok=True)
@@ -415,9 +392,9 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         resume=not args.no_resume)
     solve_s = time.perf_counter() - start
     meta = dict(meta)  # the settings hashed into the digest, and now what came of them
-    if settle is not None and manifest.complete:
+    if settle is not None and getattr(manifest, "complete", True):
         found = lqt_batch.load_results(out, ["settled", "settle_time", "rest_ratio"])
-        _report_rest(meta, found, inputs.path_ids, settle)
+        rest.record(meta, found, inputs.path_ids, settle)
     with AtomicFiles(out) as files:
         with open(files.stage("metadata.json"), "w") as f:
             json.dump(meta, f, indent=2)
@@ -429,7 +406,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         "complete": bool(getattr(manifest, "complete", True)),
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
         "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
-        **_rest_summary(meta),
+        **rest.summary(meta),
     }
     if earlier:
         summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True)
@@ -464,7 +441,7 @@ def add_parser(sub) -> None:
                           "moving: stop at the last waypoint, moving (as before)")
     gen.add_argument("--settle-window", type=float, default=None, metavar="SECONDS",
                      help="with --end rest: the window after the longest path (and --hold) "
-                          "ends (default: 10 / the slowest decay rate of the closed loop, at "
+                          "ends (default: 15 / the slowest decay rate of the closed loop, at "
                           "most 60 s)")
     gen.add_argument("--plant", default="double",
                      help="double (double integrator per axis, default), triple (jerk input: "

@@ -2,7 +2,7 @@
 last waypoint.
 
 Each path's reference holds its last waypoint for a *settle window* after the longest path
-(and ``--hold``) ends: ``10 / sigma`` seconds, ``sigma`` the slowest decay rate of the
+(and ``--hold``) ends: ``15 / sigma`` seconds, ``sigma`` the slowest decay rate of the
 infinite-horizon closed loop of the plant under the weights, or ``--settle-window``. All paths
 are solved over that common horizon (one compile), and each path's exports stop at the first
 sample from which it stays at rest to the end of the window (:mod:`lqtjax.paths.settle`):
@@ -17,9 +17,14 @@ sample from which it stays at rest to the end of the window (:mod:`lqtjax.paths.
   command through ``omega_h^2``, 2500/s^2, and would ask 25 times more of the speed;
 * a plant file: position, speed and acceleration of the output (the ROS export's columns).
 
-A path that is not at rest by the end of the window is exported to the window's end, with a
-warning. ``--end moving`` keeps the earlier behaviour, number for number: no window, and the
-exports stop at each path's last waypoint, moving.
+``settle_time`` is the time from the path's arrival at its last waypoint (the first sample
+from which its reference stays there: the last waypoint's time stamp, or where a dense
+reference stops moving) to that first sample at rest; a path at rest before its own end (a
+dwell or hold at the end) is still exported to its end. A path that is not at rest by the end
+of the window is exported to the window's end, with a warning.
+
+``--end moving`` keeps the earlier behaviour, number for number: no window, and the exports
+stop at each path's last waypoint, moving.
 """
 
 from __future__ import annotations
@@ -98,36 +103,50 @@ def settings(rest: Plan | None, plant) -> dict:
         "tolerance_units": "L, L/s, L/s^2, L/s^3 per axis; L: the largest max - min over the "
                            "axes of the path's waypoints",
         "cut": "each path's exports stop at the first sample from which it stays within the "
-               "tolerances of its last waypoint to the end of the window; settle_time is the "
-               "time from its last waypoint to that sample"}}
+               "tolerances of its last waypoint to the end of the window, and never before "
+               "its own end (path_length); settle_time is the time from the path's arrival at "
+               "its last waypoint (the first sample from which its reference stays there) to "
+               "that first sample at rest"}}
 
 
-def come_to_rest(point, x, u, plant, reference, scales, own_length, dt: float):
-    """:func:`lqtjax.paths.settle.at_rest` of solved paths (``point`` at their samples)."""
+def arrays(point, res: dict, plant, reference, scales, own_length, dt: float) -> dict:
+    """Where solved paths come to rest (:func:`lqtjax.paths.settle.at_rest`), as the per-path
+    arrays of a settled run: ``length``, ``mask`` (to rest), ``path_length`` (to the last
+    waypoint), ``settle_time``, ``settled`` and ``rest_ratio`` (at the window's end: position
+    error, speed, ... over their tolerances, max over the axes; ``<= 1`` at rest).
+
+    Args:
+        point: the solution at its samples (:func:`lqtjax.paths.trajectory.at_samples`).
+        res: ``x`` and ``u`` of the solve. reference: ``(B, K, p)`` the extended references.
+        scales: ``(B,)`` ``L``. own_length: ``(B,)`` samples to the last waypoint. dt: [s].
+    """
     from lqtjax.paths import settle
 
     derivatives = [point.velocity, point.acceleration]
     if ORDERS.get(plant.name, 2) >= 3:
-        derivatives += settle.output_derivatives(plant.system, x, u, 3)[2:]
-    return settle.at_rest(point.position, derivatives, np.asarray(reference)[:, -1], scales,
+        derivatives += settle.output_derivatives(plant.system, res["x"], res["u"], 3)[2:]
+    rest = settle.at_rest(point.position, derivatives, reference, np.asarray(scales),
                           own_length, dt)
-
-
-def arrays(rest, own_length, samples: int) -> dict:
-    """The per-path arrays of a settled run: ``length``, ``mask`` (to rest), ``path_length``
-    (to the last waypoint), ``settle_time``, ``settled`` and ``rest_ratio`` (at the window's
-    end: position error, speed, ... over their tolerances, max over the axes; ``<= 1`` at
-    rest)."""
-    mask = np.arange(samples)[None, :] < rest.length[:, None]
+    mask = np.arange(np.shape(reference)[1])[None, :] < rest.length[:, None]
     return {"mask": mask, "length": rest.length, "path_length": np.asarray(own_length),
             "settle_time": rest.settle_time, "settled": rest.settled, "rest_ratio": rest.worst}
+
+
+def per_path(found: dict, b: int) -> dict:
+    """Path ``b``'s ``settle_time`` [s] (None if not at rest) and ``settled``, for its JSON
+    export; nothing with ``--end moving``."""
+    if "settle_time" not in found:
+        return {}
+    settled = bool(found["settled"][b])
+    return {"settle_time": float(found["settle_time"][b]) if settled else None,
+            "settled": settled}
 
 
 def report(found: dict, path_ids, rest: Plan) -> tuple[dict, list[str]]:
     """``({"settle_time": {id: s or None}, ...}, warnings)`` for the summary and metadata, from
     the arrays of :func:`arrays` (``found``)."""
     settled, settle_time = np.asarray(found["settled"]), np.asarray(found["settle_time"])
-    times = {pid: (round(float(t), 12) if ok else None)
+    times = {pid: (float(t) if ok else None)
              for pid, t, ok in zip(path_ids, settle_time, settled, strict=True)}
     warnings = []
     for b in np.flatnonzero(~settled):
@@ -141,6 +160,20 @@ def report(found: dict, path_ids, rest: Plan) -> tuple[dict, list[str]]:
     return {"settle_time": times,
             "max_settle_time": float(settle_time[settled].max()) if settled.any() else None,
             "unsettled_paths": [path_ids[b] for b in np.flatnonzero(~settled)]}, warnings
+
+
+def record(meta: dict, found: dict, path_ids, rest: Plan) -> None:
+    """Warn of the paths not at rest; the settle times and the warnings into ``meta``."""
+    results, warnings = report(found, path_ids, rest)
+    warn(warnings)
+    meta.update(results, settle_warnings=warnings)
+
+
+def summary(meta: dict) -> dict:
+    """The end's part of the printed summary."""
+    keys = ("end", "settle_time", "max_settle_time", "unsettled_paths")
+    window = {"settle_window": meta["settle"]["window"]} if "settle" in meta else {}
+    return {**{k: meta[k] for k in keys if k in meta}, **window}
 
 
 def warn(warnings: list[str]) -> None:

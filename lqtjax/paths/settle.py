@@ -18,16 +18,22 @@ quantity             tolerance        (``TOLERANCES``)
 ``|y'''|``           ``1e-1 L/s^3``   jerk: the acceleration tolerance in 0.1 s
 ===================  ===============  ============================================
 
-Which derivatives are checked is the caller's choice (:func:`output_derivatives`): all the
-state derivatives of a chain plant of ``k`` states per axis (``x = (q, q', ...)``, e.g. the
-double integrator ``k = 2``, the triple integrator and the hydraulic servo ``(q, q', q'')``
-``k = 3``: speed, acceleration and jerk), or speed and acceleration for any other plant.
+Which derivatives are checked is the caller's choice (:func:`at_rest` takes them;
+:func:`output_derivatives` reads them from the state). ``lqtjax generate`` checks every state
+derivative of the double integrator (speed, acceleration) and of the triple integrator (and
+jerk); of the hydraulic servo its states ``q, q', q''`` (position, speed, acceleration: its
+jerk follows the valve command through ``omega_h^2``); of a plant file the output's speed and
+acceleration (:mod:`lqtjax.cli.rest`).
 
 **The window** (:func:`settle_window`): ``SETTLE_FACTOR / sigma`` with ``sigma`` the slowest
 decay rate ``min |Re lambda|`` of the infinite-horizon LQ closed loop (the stable eigenvalues
-of the Hamiltonian matrix ``[[A, -B P^-1 B'], [-D'QD, -A']]``): ``e^-10`` of the slowest mode
-is left at its end. At most ``MAX_WINDOW`` seconds (a mode that the weights do not reach,
-``sigma = 0``). Everything here is NumPy on the host, in float64.
+of the Hamiltonian matrix ``[[A, -B P^-1 B'], [-D'QD, -A']]``): ``e^-15 = 3e-7`` of the slowest
+mode is left at its end. A path needs about ``ln(its speed, acceleration... at its last
+waypoint / their tolerances)`` time constants: measured (``lqtjax generate``, float32) 5-6 for
+the triple integrator, 6-7 for the double integrator and 8-9 for the hydraulic servo, whose
+accelerations at the end of a path are large; 15 leaves a margin of 6 or more. At most
+``MAX_WINDOW`` seconds (a mode that the weights do not reach, ``sigma = 0``). Everything here
+is NumPy on the host, in float64.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from typing import NamedTuple
 import numpy as np
 
 TOLERANCES = (1e-3, 1e-3, 1e-2, 1e-1)  # position [L], speed [L/s], acceleration, jerk [L/s^k]
-SETTLE_FACTOR = 10.0  # the window is this many time constants of the slowest closed-loop mode
+SETTLE_FACTOR = 15.0  # the window: this many time constants of the slowest closed-loop mode
 MAX_WINDOW = 60.0  # [s]
 _STILL = 1e-3  # a path that does not move: L is this fraction of its largest coordinate
 _FLOOR = 1e-9  # ... or this, where all its coordinates are 0
@@ -113,8 +119,10 @@ class Rest(NamedTuple):
         length: ``(B,)`` samples to export: up to and including the first sample from which
             the path stays at rest, and at least its own ``length``; all samples if it never
             does.
-        settle_time: ``(B,)`` seconds from the path's last waypoint (sample ``length - 1`` of
-            its own) to rest; ``nan`` where it does not settle.
+        settle_time: ``(B,)`` seconds from the path's arrival at its last waypoint (the first
+            sample from which the reference stays there: the path's end, or where a dwell or
+            hold at the end begins) to the first sample at rest, ``>= 0``; ``nan`` where it
+            does not settle.
         settled: ``(B,)`` bool.
         worst: ``(B, 1 + d)`` at the last sample: ``|y - w|, |y'|, ...`` (max over the axes),
             each divided by its tolerance (``<= 1`` at rest).
@@ -126,40 +134,53 @@ class Rest(NamedTuple):
     worst: np.ndarray
 
 
-def at_rest(position, derivatives: Sequence, target, scales, own_length, dt: float,
+def _from_here_on(ok: np.ndarray) -> np.ndarray:
+    """``ok (B, K)`` -> whether ``ok`` holds from each sample to the last."""
+    return np.flip(np.logical_and.accumulate(np.flip(ok, axis=1), axis=1), axis=1)
+
+
+def arrival(reference) -> np.ndarray:
+    """``(B,)`` the first sample from which each ``reference (B, K, p)`` stays at its last."""
+    ref = np.asarray(reference)
+    return np.argmax(_from_here_on((ref == ref[:, -1:]).all(axis=-1)), axis=1)
+
+
+def at_rest(position, derivatives: Sequence, reference, scales, own_length, dt: float,
             tolerances: Sequence[float] = TOLERANCES) -> Rest:
-    """The first sample from which each path stays at rest on ``target`` to its end.
+    """The first sample from which each path stays at rest on its last waypoint to its end.
 
     Args:
         position: ``(B, K, p)`` output ``y`` at the samples ``t_k = k dt``.
         derivatives: ``d`` arrays ``(B, K, p)``: ``y', y'', ...`` (``d <= len(tolerances) -
             1``).
-        target: ``(B, p)`` the last waypoints. scales: ``(B,)`` ``L`` (:func:`scale`).
-        own_length: ``(B,)`` samples up to each path's last waypoint.
+        reference: ``(B, K, p)``, ending on (holding) the last waypoints.
+        scales: ``(B,)`` ``L`` (:func:`scale`).
+        own_length: ``(B,)`` the path's own samples (the export is never shorter).
         dt: [s]. tolerances: per order, in ``L / s^j`` (module docstring).
 
     Returns:
         :class:`Rest`.
     """
-    position = np.asarray(position, np.float64)
+    position, reference = np.asarray(position, np.float64), np.asarray(reference)
     batch, samples = position.shape[:2]
     if len(derivatives) >= len(tolerances):
         raise ValueError(f"{len(derivatives)} derivatives need {len(derivatives) + 1} "
                          f"tolerances, got {len(tolerances)}")
     L = np.asarray(scales, np.float64).reshape(batch, 1)
-    errors = [position - np.asarray(target, np.float64)[:, None, :],
-              *(np.asarray(d, np.float64) for d in derivatives)]
-    ratio = np.stack([np.abs(e).max(axis=-1) / (tol * L)  # (B, K) per order
-                      for e, tol in zip(errors, tolerances, strict=False)], axis=-1)
-    ok = (ratio <= 1.0).all(axis=-1)
-    stays = np.flip(np.logical_and.accumulate(np.flip(ok, axis=1), axis=1), axis=1)
+    ok, worst = np.ones((batch, samples), bool), []
+    for j, tol in enumerate(tolerances[:len(derivatives) + 1]):  # one (B, K, p) at a time
+        e = position - reference[:, -1:] if j == 0 else derivatives[j - 1]
+        ratio = np.abs(np.asarray(e, np.float64)).max(axis=-1) / (tol * L)  # (B, K)
+        ok &= ratio <= 1.0
+        worst.append(ratio[:, -1])
+    stays = _from_here_on(ok)
     settled = stays[:, -1]
-    first = np.where(settled, np.argmax(stays, axis=1), samples - 1)
-    own_end = np.asarray(own_length).reshape(batch) - 1
-    end = np.maximum(first, own_end)
+    first = np.argmax(stays, axis=1)
+    end = np.maximum(first, np.asarray(own_length).reshape(batch) - 1)
     length = np.where(settled, end + 1, samples)
-    settle_time = np.where(settled, (end - own_end) * dt, np.nan)
-    return Rest(length.astype(np.int64), settle_time, settled, ratio[:, -1])
+    late = np.maximum(first - arrival(reference), 0) * dt  # k dt, to 12 digits: 0.55 not 0.55..02
+    settle_time = np.where(settled, np.round(late, 12), np.nan)
+    return Rest(length.astype(np.int64), settle_time, settled, np.stack(worst, -1))
 
 
 def hold_last(reference, steps: int):

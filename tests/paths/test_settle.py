@@ -44,18 +44,20 @@ def test_output_derivatives_of_the_triple_integrator():
 
 
 def _decay(sigma, dt=1e-2, samples=400, e0=0.1):
-    """y = w + e0 exp(-sigma t) on one axis, w = 1; speed and acceleration exact."""
-    t = dt * np.arange(samples)
-    e = e0 * np.exp(-sigma * t)
-    return t, (1.0 + e)[None, :, None], [(-sigma * e)[None, :, None],
-                                         (sigma**2 * e)[None, :, None]]
+    """y = w + e0 exp(-sigma t) on one axis, w = 1; speed and acceleration exact; the
+    reference at w from sample 10 on."""
+    e = e0 * np.exp(-sigma * dt * np.arange(samples))
+    ref = np.ones((1, samples, 1))
+    ref[0, :10] = 0.5
+    return ref, (1.0 + e)[None, :, None], [(-sigma * e)[None, :, None],
+                                           (sigma**2 * e)[None, :, None]]
 
 
 def test_first_sample_at_rest_of_an_exponential():
     """L = 1: at rest once |e| <= 1e-3, |sigma e| <= 1e-3 and |sigma^2 e| <= 1e-2; with
     sigma = 5 the speed decides: e <= 2e-4, from t = ln(0.1 / 2e-4) / 5."""
-    _, y, d = _decay(5.0)
-    rest = settle.at_rest(y, d, np.ones((1, 1)), [1.0], [11], 1e-2)
+    ref, y, d = _decay(5.0)
+    rest = settle.at_rest(y, d, ref, [1.0], [11], 1e-2)
     k = int(np.ceil(np.log(0.1 / 2e-4) / 5.0 / 1e-2 - 1e-9))
     assert rest.settled[0] and rest.length[0] == k + 1
     assert rest.settle_time[0] == pytest.approx((k - 10) * 1e-2)
@@ -63,13 +65,15 @@ def test_first_sample_at_rest_of_an_exponential():
 
 
 def test_at_rest_keeps_the_path_and_flags_a_moving_end():
-    _, y, d = _decay(5.0)
-    # at rest before its last waypoint (sample 390): the export still runs to the waypoint
-    rest = settle.at_rest(y, d, np.ones((1, 1)), [1.0], [391], 1e-2)
-    assert rest.length[0] == 391 and rest.settle_time[0] == 0.0
+    ref, y, d = _decay(5.0)
+    # a path that ends with a dwell to sample 390: the export runs to its end, and the settle
+    # time counts from the arrival at the last waypoint (sample 10)
+    rest = settle.at_rest(y, d, ref, [1.0], [391], 1e-2)
+    short = settle.at_rest(y, d, ref, [1.0], [11], 1e-2)
+    assert rest.length[0] == 391 and rest.settle_time[0] == short.settle_time[0] > 0
     # a slow decay is not at rest by the end: all samples, nan, and the ratios say why
-    _, y, d = _decay(0.5)
-    rest = settle.at_rest(y, d, np.ones((1, 1)), [1.0], [11], 1e-2)
+    ref, y, d = _decay(0.5)
+    rest = settle.at_rest(y, d, ref, [1.0], [11], 1e-2)
     assert not rest.settled[0] and rest.length[0] == 400 and np.isnan(rest.settle_time[0])
     assert rest.worst[0, 1] > 1.0  # the speed
 
@@ -78,5 +82,12 @@ def test_at_rest_must_stay():
     """A sample that passes through the tolerances and leaves them again is not the cut."""
     y = np.zeros((1, 50, 1))
     y[0, 20] = 1.0  # away at sample 20, back at rest from 21 on
-    rest = settle.at_rest(y, [], np.zeros((1, 1)), [1.0], [5], 0.1)
-    assert rest.length[0] == 22 and rest.settle_time[0] == pytest.approx(1.7)  # 21 - 4 samples
+    ref = np.zeros((1, 50, 1))
+    ref[0, :5] = -1.0  # arrives at sample 5
+    rest = settle.at_rest(y, [], ref, [1.0], [5], 0.1)
+    assert rest.length[0] == 22 and rest.settle_time[0] == pytest.approx(1.6)  # 21 - 5 samples
+
+
+def test_arrival():
+    ref = np.array([[0.0, 1.0, 2.0, 2.0, 2.0], [0.0, 2.0, 1.0, 2.0, 2.0], [1.0] * 5])[..., None]
+    np.testing.assert_array_equal(settle.arrival(ref), [2, 3, 0])
