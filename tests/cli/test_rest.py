@@ -68,12 +68,12 @@ def _ratios(y, derivatives, w, L):
                    for e, tol in zip(errors, TOLERANCES, strict=False)], axis=0)
 
 
-def test_exports_end_at_rest_on_the_last_waypoint(at_rest_run):
+def test_exports_end_at_rest_on_the_last_waypoint(at_rest_run, waypoints):
     """The last exported sample is at rest within the documented tolerances, its time is the
     reported settle time after the last waypoint, every solved sample from it to the end of
     the window stays at rest, and the sample before it is not (the first such sample)."""
     plant, out = at_rest_run
-    table = formats.read_csv(_input(out))
+    table = formats.read_csv(waypoints)
     data = np.load(out / "trajectories.npz")
     summary_times = json.loads((out / "metadata.json").read_text())["settle_time"]
     for b, (pid, path) in enumerate(zip(table.path_ids, table.paths, strict=True)):
@@ -101,11 +101,6 @@ def test_exports_end_at_rest_on_the_last_waypoint(at_rest_run):
         assert ratio[k:].max() <= 1.0 and ratio[k - 1] > 1.0, (plant, pid)
         assert k + 1 < len(data["t"])  # the window went on past the cut
         np.testing.assert_allclose(pos, y[:k + 1], rtol=0, atol=1e-12)
-
-
-def _input(out):
-    meta = json.loads((out / "metadata.json").read_text())
-    return meta["input"]["path"]
 
 
 def test_rest_metadata_and_arrays(at_rest_run):
