@@ -2,7 +2,9 @@
 
 The input comes through :mod:`lqtjax.cli.inputs`, the solve through :mod:`lqtjax.cli.pipeline`
 (in one piece, or in chunks planned by :mod:`lqtjax.cli.memory` and run by :mod:`lqtjax.batch`),
-the files through :mod:`lqtjax.files`.
+the files through :mod:`lqtjax.files`. By default every path's exports run on past its last
+waypoint until it is at rest there (:mod:`lqtjax.cli.rest`: the settle window, the tolerances
+and the cut); ``--end moving`` stops them at the last waypoint.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from lqtjax.cli import limits, rest
 from lqtjax.cli.inputs import DEFAULT_DT, check_dt, check_x0, read_inputs
 from lqtjax.cli.memory import (
     _chunk_plan,
@@ -25,7 +28,6 @@ from lqtjax.cli.memory import (
     parse_size,
     solve_memory_bytes,
 )
-from lqtjax.cli.pipeline import DEVIATION_SHARE
 from lqtjax.files.atomic import AtomicFiles
 
 PREVIEW_REFERENCES = 4
@@ -70,6 +72,7 @@ def _check_options(args) -> None:
         if v is not None and not (math.isfinite(v) and (v > 0 if name == "speed" else v >= 0)):
             raise ValueError(f"--{name} must be a finite number {'>' if name == 'speed' else '>='}"
                              f" 0, got {v}")
+    rest.check_options(args)
 
 
 def plot_overview(t, y, reference, path, *, title: str) -> str:
@@ -123,30 +126,6 @@ def _weights(args, p: int, m: int) -> dict:
             "s": per_axis(args.s, p, "--s")}
 
 
-LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
-EXIT_NOT_FEASIBLE = 3  # some paths are not feasible under the limits (files written, marked)
-
-
-def _limits(args, plant, p: int, m: int, dtype):
-    """``--vmax/--amax/--jmax`` (per output axis) and ``--umax`` (per input) as hard limits."""
-    given = {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
-    if not given:
-        return None
-    import jax.numpy as jnp
-
-    import lqtjax as lqt
-    from lqtjax.cli.pipeline import per_axis
-
-    if args.method != "discrete" or args.horizon != "finite":
-        raise ValueError(f"--{next(iter(given))}: hard limits are solved for --method discrete "
-                         f"and --horizon finite, got --method {args.method} --horizon "
-                         f"{args.horizon}")
-    bounds = {k: per_axis(v, m if k == "umax" else p, f"--{k}", positive=True)
-              for k, v in given.items()}
-    system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
-    return lqt.constrained.derivative_limits(system, **bounds)
-
-
 def _safe_names(ids: list[str]) -> list[str]:
     safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in i).strip(".") or "path"
             for i in ids]
@@ -178,6 +157,7 @@ def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, i
                         formats.write_csv(f, formats.path_table(arrays, b, names))
                     else:
                         formats.write_json(f, {"path_id": inputs.path_ids[b],
+                                               **rest.per_path(arrays, b),
                                                **formats.path_table(arrays, b, names)})
         written[kind] = str(folder)
     return written
@@ -246,8 +226,7 @@ def _generate(args) -> int:
     inputs = read_inputs(args)
     for warning in inputs.source.get("warnings", []):  # also in the summary and metadata.json
         print(f"lqtjax generate: warning: {warning}", file=sys.stderr)
-    reference, dt = inputs.reference, inputs.dt
-    *batch, samples, p = reference.shape
+    dt, p = inputs.dt, inputs.reference.shape[-1]
     import jax
 
     if args.x64:
@@ -255,6 +234,11 @@ def _generate(args) -> int:
     plant = pipeline.plant(args.plant, inputs.axes, args.unit)
     n, m = plant.system.n_states, plant.system.n_inputs
     weights = _weights(args, p, m)
+    settle = rest.plan(args, plant, weights, dt)  # None: --end moving
+    if settle is not None:
+        inputs = rest.extend(inputs, settle.steps)
+    reference = inputs.reference
+    *batch, samples, p = reference.shape
     x0 = inputs.x0
     if x0 is not None:
         x0 = check_x0(x0, tuple(batch), n, f"--input {args.input}")
@@ -276,22 +260,19 @@ def _generate(args) -> int:
     start = time.perf_counter()
     dtype = np.float64 if args.x64 else np.float32
     W = lqt.Weights(Q=weights["q"], P=weights["p"], S=weights["s"])
-    if args.max_deviation is not None and not (math.isfinite(args.max_deviation)
-                                               and args.max_deviation > 0):
-        raise ValueError(f"--max-deviation must be a positive number, got {args.max_deviation}")
-    if args.max_deviation is not None and not any(getattr(args, k) for k in LIMIT_OPTIONS):
-        raise ValueError("--max-deviation applies to runs with limits (--vmax/--amax/--jmax/"
-                         "--umax); none was given")
+    limits.check_options(args)
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
-                                  dtype=dtype, limits=_limits(args, plant, p, m, dtype),
+                                  dtype=dtype, limits=limits.from_args(args, plant, p, m, dtype),
                                   max_deviation=args.max_deviation)
     flat = reference.reshape(-1, samples, p)
+    meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
+                             weights=weights, n_samples=samples, source=inputs.source,
+                             dtype=np.dtype(dtype).name,
+                             extra={"path_ids": inputs.path_ids, "batch_shape": list(batch),
+                                    **rest.settings(settle, plant)})
     if chunked:
-        meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method,
-                                 horizon=args.horizon, weights=weights, n_samples=samples,
-                                 source=inputs.source, dtype=np.dtype(dtype).name,
-                                 extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
-        return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start)
+        return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start,
+                                 plant, settle)
     res = solver.solve_chunk(flat, x0)
     shared = solver.shared()
     point = interpolate.at_samples(interpolate.Trajectory(
@@ -300,14 +281,14 @@ def _generate(args) -> int:
     solve_s = time.perf_counter() - start
 
     start = time.perf_counter()
-    mask = inputs.mask.reshape(-1, samples)
+    mask = inputs.mask.reshape(-1, samples)  # each path's own samples, to its last waypoint
     arrays = {"t": dt * np.arange(samples), **res, "G": shared["G"], "reference": flat,
               "mask": mask, "length": inputs.length.reshape(-1)}
+    if settle is not None:  # the exports run on to rest
+        arrays.update(rest.arrays(point, res, plant, flat, inputs.scale.reshape(-1),
+                                  arrays["length"], dt))
+        rest.record(meta, arrays, inputs.path_ids, settle)
     names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
-    meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
-                             weights=weights, n_samples=samples, source=inputs.source,
-                             dtype=np.dtype(dtype).name,
-                             extra={"path_ids": inputs.path_ids, "batch_shape": list(batch)})
     err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
     title = f"LQT, {plant.name} plant: path {inputs.path_ids[0]}"
     with AtomicFiles(out) as files:
@@ -331,7 +312,7 @@ def _generate(args) -> int:
     write_s = time.perf_counter() - start
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
-        "warnings": inputs.source.get("warnings", []),
+        "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
         "references": n_refs, "samples": samples, "axes": p, "axis_names": inputs.axes,
         "dt": dt, "plant": plant.name, "method": args.method, "horizon": args.horizon,
         **{k: v.tolist() for k, v in weights.items()},
@@ -339,7 +320,8 @@ def _generate(args) -> int:
         "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
         "peak_control": float(np.abs(res["u"]).max()),
-        **(_limits_summary(args, res, inputs.path_ids) if "feasible" in res else {}),
+        **rest.summary(meta),
+        **(limits.summary(args, res, inputs.path_ids) if "feasible" in res else {}),
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
         "preview_shows": preview, "exports": exports,
     }
@@ -351,49 +333,37 @@ def _generate(args) -> int:
         summary["removed_from_earlier_run"] = remove_stale(out, keep, chunked=False)
     print(json.dumps(summary, indent=2))
     if "feasible" in res and not np.all(res["feasible"]):
-        bad = np.flatnonzero(~res["feasible"])
-        why = sorted({lqt.constrained.VERDICT_NAMES[int(res["reason"][i])] for i in bad})
-        print(f"lqtjax generate: {len(bad)} of {len(res['feasible'])} paths not feasible "
-              f"({', '.join(why)}): {', '.join(inputs.path_ids[i] for i in bad[:10])}"
-              f"{' ...' if len(bad) > 10 else ''}; their files are written and marked in the "
-              f"summary (not_feasible). Slow their timing (waypoint t further apart, or a lower "
-              f"--speed), relax the limits or raise --max-deviation", file=sys.stderr)
-        return EXIT_NOT_FEASIBLE
+        limits.report_not_feasible(res, inputs.path_ids)
+        return limits.EXIT_NOT_FEASIBLE
     return 0
 
 
-def _limits_summary(args, res, path_ids) -> dict:
-    """The limits applied and, per path, the verdict, violation, deviation and its bound."""
-    import lqtjax as lqt
+def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start, plant,
+                      settle):
+    """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run.
 
-    names = lqt.constrained.VERDICT_NAMES
-    bad = np.flatnonzero(~res["feasible"])
-    return {
-        "limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
-        "not_feasible": {path_ids[i]: names[int(res["reason"][i])] for i in bad},
-        "infeasible_paths": [path_ids[i] for i in bad],
-        "max_violation": float(res["violation"].max()),
-        "max_deviation_bound": (args.max_deviation if args.max_deviation is not None else
-                                f"{DEVIATION_SHARE:g} of each path's extent"),
-        "deviation": {path_ids[i]: float(d) for i, d in enumerate(res["deviation"])},
-        "admm_iterations_max": int(res["iterations"].max()),
-    }
-
-
-def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start):
-    """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run."""
+    With ``--end rest`` each chunk finds where its paths come to rest, as the one-piece run
+    does, from the chunk's own solution (the references do not interact)."""
     from lqtjax import batch as lqt_batch
+    from lqtjax.paths import trajectory as interpolate
 
     earlier = _earlier_run(out)
     samples = flat.shape[1]
     mask = inputs.mask.reshape(-1, samples)
     length = inputs.length.reshape(-1)
-    extras = (mask, length) if x0 is None else (mask, length, x0)
+    extras = (mask, length) if settle is None else (mask, length, inputs.scale.reshape(-1))
+    extras += () if x0 is None else (x0,)
 
-    def solve_chunk(refs, mask_c, length_c, *x0_c):  # refs: sharded over the local devices
+    def solve_chunk(refs, mask_c, length_c, *more):  # refs: sharded over the local devices
+        scale_c, x0_c = (more[:1], more[1:]) if settle is not None else ((), more)
         res = dict(solver.solve_chunk(refs, *x0_c))
-        return {**res, **solver.shared(), "reference": np.asarray(refs),
-                "mask": np.asarray(mask_c), "length": np.asarray(length_c)}
+        found = {"mask": np.asarray(mask_c), "length": np.asarray(length_c)}
+        if settle is not None:
+            point = interpolate.at_samples(interpolate.Trajectory(
+                solver.shared()["t"], res["x"], res["u"], res["du"],
+                np.asarray(args.method == "discrete"), plant.system))
+            found = rest.arrays(point, res, plant, refs, scale_c[0], found["length"], inputs.dt)
+        return {**res, **solver.shared(), "reference": np.asarray(refs), **found}
 
     out.mkdir(parents=True, exist_ok=True)
     manifest = lqt_batch.run_chunks(
@@ -401,17 +371,22 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         shared=("t", "G"), progress=not args.no_progress, shard=True,
         resume=not args.no_resume)
     solve_s = time.perf_counter() - start
+    meta = dict(meta)  # the settings hashed into the digest, and now what came of them
+    if settle is not None and getattr(manifest, "complete", True):
+        found = lqt_batch.load_results(out, ["settled", "settle_time", "rest_ratio"])
+        rest.record(meta, found, inputs.path_ids, settle)
     with AtomicFiles(out) as files:
         with open(files.stage("metadata.json"), "w") as f:
             json.dump(meta, f, indent=2)
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
-        "warnings": inputs.source.get("warnings", []),
+        "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
         "references": int(flat.shape[0]), "samples": samples, "chunked": True,
         "chunk_size": plan.chunk_size, "chunks": plan.n_chunks,
         "complete": bool(getattr(manifest, "complete", True)),
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
         "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
+        **rest.summary(meta),
     }
     if earlier:
         summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True)
@@ -436,6 +411,18 @@ def add_parser(sub) -> None:
                           "column sets it per waypoint)")
     gen.add_argument("--hold", type=float, default=0.0,
                      help="hold the last points this long [s] after the longest path ends (0)")
+    gen.add_argument("--end", choices=rest.ENDS, default="rest",
+                     help="rest (default): each path's exports run on past its last waypoint "
+                          "until the robot is at rest on it: on every axis position within "
+                          "1e-3 L, speed 1e-3 L/s, acceleration 1e-2 L/s^2 and, for --plant "
+                          "triple, jerk 1e-1 L/s^3 (L: the largest max - min over the axes of "
+                          "the path's waypoints), solved over a settle window held at the "
+                          "last waypoint (settle_time per path in the npz, JSON and summary); "
+                          "moving: stop at the last waypoint, moving (as before)")
+    gen.add_argument("--settle-window", type=float, default=None, metavar="SECONDS",
+                     help="with --end rest: the window after the longest path (and --hold) "
+                          "ends (default: 15 / the slowest decay rate of the closed loop, at "
+                          "most 60 s)")
     gen.add_argument("--plant", default="double",
                      help="double (double integrator per axis, default), triple (jerk input: "
                           "continuous acceleration), hydraulic (the §6 servo per axis) or a "
@@ -467,8 +454,8 @@ def add_parser(sub) -> None:
     gen.add_argument("--max-deviation", type=float, default=None, metavar="D",
                      help="with limits: a path whose largest distance to its waypoint polyline "
                           f"exceeds D (position units) is not feasible (default "
-                          f"{DEVIATION_SHARE:g} of the path's extent); paths not "
-                          f"feasible exit {EXIT_NOT_FEASIBLE}")
+                          f"{limits.DEVIATION_SHARE:g} of the path's extent); paths not "
+                          f"feasible exit {limits.EXIT_NOT_FEASIBLE}")
     gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
                      help="solve in chunks of B references under OUT/chunks with a manifest, "
                           "resumable (default: chunks only when the batch exceeds --max-memory)")

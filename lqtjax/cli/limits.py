@@ -1,0 +1,78 @@
+"""``lqtjax generate``'s hard limits: the options as :class:`lqtjax.constrained.Limits`, the
+per-path verdict in the summary, and the report of the paths that are not feasible."""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from lqtjax.cli.pipeline import DEVIATION_SHARE
+
+__all__ = ["DEVIATION_SHARE", "EXIT_NOT_FEASIBLE", "LIMIT_OPTIONS", "check_options",
+           "from_args", "report_not_feasible", "summary"]
+
+LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
+EXIT_NOT_FEASIBLE = 3  # some paths are not feasible under the limits (files written, marked)
+
+
+def from_args(args, plant, p: int, m: int, dtype):
+    """``--vmax/--amax/--jmax`` (per output axis) and ``--umax`` (per input) as hard limits."""
+    given = {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
+    if not given:
+        return None
+    import jax.numpy as jnp
+
+    import lqtjax as lqt
+    from lqtjax.cli.pipeline import per_axis
+
+    if args.method != "discrete" or args.horizon != "finite":
+        raise ValueError(f"--{next(iter(given))}: hard limits are solved for --method discrete "
+                         f"and --horizon finite, got --method {args.method} --horizon "
+                         f"{args.horizon}")
+    bounds = {k: per_axis(v, m if k == "umax" else p, f"--{k}", positive=True)
+              for k, v in given.items()}
+    system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
+    return lqt.constrained.derivative_limits(system, **bounds)
+
+
+def check_options(args) -> None:
+    """``--max-deviation``: positive, and only with limits (ValueError otherwise)."""
+    if args.max_deviation is not None and not (math.isfinite(args.max_deviation)
+                                               and args.max_deviation > 0):
+        raise ValueError(f"--max-deviation must be a positive number, got {args.max_deviation}")
+    if args.max_deviation is not None and not any(getattr(args, k) for k in LIMIT_OPTIONS):
+        raise ValueError("--max-deviation applies to runs with limits (--vmax/--amax/--jmax/"
+                         "--umax); none was given")
+
+
+def summary(args, res, path_ids) -> dict:
+    """The limits applied and, per path, the verdict, violation, deviation and its bound."""
+    import lqtjax as lqt
+
+    names = lqt.constrained.VERDICT_NAMES
+    bad = np.flatnonzero(~res["feasible"])
+    return {
+        "limits": {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k)},
+        "not_feasible": {path_ids[i]: names[int(res["reason"][i])] for i in bad},
+        "infeasible_paths": [path_ids[i] for i in bad],
+        "max_violation": float(res["violation"].max()),
+        "max_deviation_bound": (args.max_deviation if args.max_deviation is not None else
+                                f"{DEVIATION_SHARE:g} of each path's extent"),
+        "deviation": {path_ids[i]: float(d) for i, d in enumerate(res["deviation"])},
+        "admm_iterations_max": int(res["iterations"].max()),
+    }
+
+
+def report_not_feasible(res, path_ids) -> None:
+    """One line on stderr: how many paths are not feasible, why, which, and how to fix it."""
+    import lqtjax as lqt
+
+    bad = np.flatnonzero(~res["feasible"])
+    why = sorted({lqt.constrained.VERDICT_NAMES[int(res["reason"][i])] for i in bad})
+    print(f"lqtjax generate: {len(bad)} of {len(res['feasible'])} paths not feasible "
+          f"({', '.join(why)}): {', '.join(path_ids[i] for i in bad[:10])}"
+          f"{' ...' if len(bad) > 10 else ''}; their files are written and marked in the "
+          f"summary (not_feasible). Slow their timing (waypoint t further apart, or a lower "
+          f"--speed), relax the limits or raise --max-deviation", file=sys.stderr)
