@@ -67,14 +67,18 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--long", action="store_true", help="add N = 2000")
     ap.add_argument("--quick", action="store_true", help="one N, float64 only")
+    ap.add_argument("--axes", default="2,3,6", help="comma separated (2,3,6)")
+    ap.add_argument("--N", default=None, help="comma separated steps (default 100,1000)")
     a = ap.parse_args(argv)
     Ns = (100,) if a.quick else ((100, 1000, 2000) if a.long else (100, 1000))
+    Ns = tuple(int(v) for v in a.N.split(",")) if a.N else Ns
+    axes_list = tuple(int(v) for v in a.axes.split(","))
     dtypes = (jnp.float64,) if a.quick else (jnp.float64, jnp.float32)
     rows = []
     a.out.parent.mkdir(parents=True, exist_ok=True)
     print(f"{'plant':7}{'axes':>5}{'speed':>6}{'N':>6}{'dtype':>8}{'med':>6}{'p99':>6}{'max':>6}"
           f"{'stops':>6}{'feas':>6}{'viol':>10}")
-    for plant, axes, speed, N, dtype in itertools.product(("double", "triple"), (2, 3, 6),
+    for plant, axes, speed, N, dtype in itertools.product(("double", "triple"), axes_list,
                                                            (0.5, 1.0, 2.0, 4.0), Ns, dtypes):
         row = run(plant, axes, speed, N, a.batch, dtype)
         rows.append(row)

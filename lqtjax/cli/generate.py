@@ -261,9 +261,9 @@ def _generate(args) -> int:
     dtype = np.float64 if args.x64 else np.float32
     W = lqt.Weights(Q=weights["q"], P=weights["p"], S=weights["s"])
     limits.check_options(args)
+    hard = limits.from_args(args, plant, p, m, dtype, dt)
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
-                                  dtype=dtype, limits=limits.from_args(args, plant, p, m, dtype),
-                                  max_deviation=args.max_deviation)
+                                  dtype=dtype, limits=hard, max_deviation=args.max_deviation)
     flat = reference.reshape(-1, samples, p)
     meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
                              weights=weights, n_samples=samples, source=inputs.source,

@@ -17,8 +17,12 @@ LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
 EXIT_NOT_FEASIBLE = 3  # some paths are not feasible under the limits (files written, marked)
 
 
-def from_args(args, plant, p: int, m: int, dtype):
-    """``--vmax/--amax/--jmax`` (per output axis) and ``--umax`` (per input) as hard limits."""
+def from_args(args, plant, p: int, m: int, dtype, dt: float | None = None):
+    """``--vmax/--amax/--jmax`` (per output axis) and ``--umax`` (per input) as hard limits.
+
+    With ``--jmax`` and ``dt``, ``--vmax`` is tightened by ``jmax dt^2 / 8`` so that the
+    velocity keeps its limit between the samples too (the ZOH trajectory; see
+    :func:`lqtjax.constrained.derivative_limits`)."""
     given = {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
     if not given:
         return None
@@ -34,7 +38,8 @@ def from_args(args, plant, p: int, m: int, dtype):
     bounds = {k: per_axis(v, m if k == "umax" else p, f"--{k}", positive=True)
               for k, v in given.items()}
     system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
-    return lqt.constrained.derivative_limits(system, **bounds)
+    between = {"dt": dt} if dt is not None and "jmax" in bounds and "vmax" in bounds else {}
+    return lqt.constrained.derivative_limits(system, **bounds, **between)
 
 
 def check_options(args) -> None:

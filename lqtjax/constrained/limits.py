@@ -18,7 +18,7 @@ def _per_output(name, value, p, dtype):
 
 
 def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
-                      umax=None) -> Limits:
+                      umax=None, dt: float | None = None) -> Limits:
     """Symmetric limits on the output's 1st/2nd/3rd time derivatives and on u, per axis.
 
     The i-th derivative of ``y = D x`` is ``D A^i x + D A^{i-1} B u`` when the Markov parameters
@@ -29,6 +29,15 @@ def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
         system: the plant.
         vmax, amax, jmax: ``()`` or ``(p,)`` positive bounds on ``|y'|``, ``|y''|``, ``|y'''|``.
         umax: ``()`` or ``(m,)`` positive bound on ``|u|``.
+        dt: the sample period, to hold the limits **between the samples** too. Under a
+            zero-order hold the derivative of order ``r`` (the relative degree: jerk for the
+            triple integrator) is constant on each interval, order ``r - 1`` linear (its
+            extremes are at the samples) and order ``r - 2`` quadratic: between two samples it
+            exceeds the larger of its two sample values by at most ``b_r dt^2 / 8``
+            (``b_r`` the bound of order ``r``). With ``dt``, the bound of order ``r - 2`` is
+            tightened by that much, so the continuous-time ZOH trajectory keeps it (the
+            triple integrator's velocity: ``vmax - jmax dt^2 / 8``). Needs the bound of order
+            ``r``; without ``dt`` (default) the limits hold at the samples.
 
     Returns:
         :class:`Limits` with one row per bounded axis.
@@ -40,7 +49,7 @@ def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
     A, B, D = (np.asarray(a, dtype=float) for a in system)
     n, m, p = A.shape[0], B.shape[1], D.shape[0]
     dtype = jnp.result_type(*system, float)
-    rows_x, rows_u, bounds = [], [], []
+    rows_x, rows_u, bounds, orders = [], [], [], []
     for i, (name, bound) in enumerate((("vmax", vmax), ("amax", amax), ("jmax", jmax)), 1):
         if bound is None:
             continue
@@ -54,6 +63,9 @@ def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
         rows_x.append(D @ np.linalg.matrix_power(A, i))
         rows_u.append(D @ np.linalg.matrix_power(A, i - 1) @ B)
         bounds.append(b)
+        orders.append(i)
+    if dt is not None:
+        bounds = _between_samples(A, B, D, dt, bounds, orders)
     if umax is not None:
         rows_x.append(np.zeros((m, n)))
         rows_u.append(np.eye(m))
@@ -63,6 +75,35 @@ def derivative_limits(system: LinearSystem, *, vmax=None, amax=None, jmax=None,
     b = jnp.concatenate(bounds)
     return Limits(jnp.asarray(np.concatenate(rows_x), dtype),
                   jnp.asarray(np.concatenate(rows_u), dtype), -b, b)
+
+
+def _relative_degree(A, B, D) -> int:
+    n = A.shape[0]
+    for r in range(1, n + 1):
+        markov = D @ np.linalg.matrix_power(A, r - 1) @ B
+        if np.any(np.abs(markov) > 1e-12 * max(1.0, np.abs(markov).max())):
+            return r
+    return n + 1
+
+
+def _between_samples(A, B, D, dt, bounds, orders):
+    """Tighten the bound of order ``r - 2`` by ``b_r dt^2 / 8`` (see :func:`derivative_limits`)."""
+    if isinstance(dt, bool) or not isinstance(dt, int | float) or not dt > 0:
+        raise ValueError(f"dt must be a positive float, got {dt!r}")
+    r = _relative_degree(A, B, D)
+    if r - 2 not in orders:
+        return bounds
+    names = {1: "vmax", 2: "amax", 3: "jmax"}
+    if r not in orders:
+        raise ValueError(f"dt: holding {names.get(r - 2, r - 2)} between the samples needs the "
+                         f"bound of derivative {r} ({names.get(r, 'its limit')}), not given")
+    lo, hi = orders.index(r - 2), orders.index(r)
+    tight = bounds[lo] - bounds[hi] * dt**2 / 8
+    if np.any(~(np.asarray(tight) > 0)):
+        raise ValueError(f"dt = {dt}: {names[r - 2]} {np.asarray(bounds[lo]).tolist()} leaves "
+                         f"no room for the excursion between samples ({names[r]} dt^2 / 8 = "
+                         f"{(np.asarray(bounds[hi]) * dt**2 / 8).tolist()}); use a smaller dt")
+    return [tight if i == lo else b for i, b in enumerate(bounds)]
 
 
 def arrival(system: LinearSystem, reference: ArrayLike, tol=1e-3, order: int | None = None

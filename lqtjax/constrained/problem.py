@@ -88,6 +88,16 @@ class Settings(NamedTuple):
             iteration. At each check a path moves to the rung nearest OSQP's update
             ``ρ sqrt((prim / scale) / (dual / scale))``; 1 keeps ρ fixed.
         rho_step: ratio of neighbouring rungs (> 1).
+        rho_tolerance: a path changes rung only when OSQP's update factor is more than this
+            (or less than its inverse; OSQP's ``adaptive_rho_tolerance``).
+        adapt_every: checks between ρ updates.
+        anderson: memory of the Anderson acceleration (:mod:`lqtjax.constrained.anderson`)
+            of the iteration's variable ``z + y/ρ``; 0 turns it off. It costs about
+            ``2 anderson N c`` numbers per path and ``3 anderson N c`` flops an iteration.
+
+    Defaults chosen on the families of ``experiments/limits_convergence.py``: over ρ in
+    {0.1, 0.3, 1}, memory {5, 10, 20}, ``alpha`` {1.0, 1.6, 1.8}, ``check_every`` {5, 10}, the
+    median and the largest iteration counts were lowest near these values.
     """
 
     rho: float = 0.3

@@ -92,3 +92,35 @@ def test_bad_settings():
                        (dict(rho=0.0), "rho must")):
         with pytest.raises(ValueError, match=match):
             C.solve_constrained(system, W, r, 0.01, limits, settings=C.Settings(**bad))
+
+
+def _zoh_velocity_peak(x, u, dt, axes, fine=64):
+    """max |v| of the triple integrator's exact ZOH trajectory: on each interval
+    v(τ) = v_k + a_k τ + j_k τ²/2 (states (q, v, a) per axis, u = jerk), sampled finely."""
+    tau = np.linspace(0.0, dt, fine)[:, None, None]
+    v, a, j = x[:-1, axes:2 * axes], x[:-1, 2 * axes:], u[:-1]
+    return np.abs(v[None] + a[None] * tau + j[None] * tau**2 / 2).max()
+
+
+def test_limits_hold_between_the_samples_with_dt():
+    """derivative_limits(dt=...) tightens vmax by jmax dt²/8: the continuous-time ZOH velocity
+    then keeps vmax; without it the velocity between the samples goes over (coarse dt)."""
+    system = lqt.systems.triple_integrator(1)
+    dt, N, vmax, amax, jmax = 0.1, 40, 0.5, 4.0, 8.0
+    wp = jnp.array([[0.0], [1.5], [0.2]])
+    ref = lqt.references.waypoint_path(wp, 1.0, dt, N)
+    W = lqt.Weights(Q=1e4, P=1.0)
+    peaks = {}
+    for name, kw in (("samples", {}), ("between", {"dt": dt})):
+        limits = C.derivative_limits(system, vmax=vmax, amax=amax, jmax=jmax, **kw)
+        sol = C.solve_constrained(system, W, ref, dt, limits)
+        assert bool(sol.feasible)
+        peaks[name] = _zoh_velocity_peak(np.asarray(sol.x), np.asarray(sol.u), dt, 1)
+    assert peaks["between"] <= vmax * (1 + 1e-3)
+    assert peaks["samples"] > vmax * (1 + 1e-3)  # the excursion the tightening removes
+    np.testing.assert_allclose(
+        C.derivative_limits(system, vmax=vmax, jmax=jmax, dt=dt).upper[0], vmax - jmax * dt**2 / 8)
+    with pytest.raises(ValueError, match="needs the bound of derivative 3"):
+        C.derivative_limits(system, vmax=vmax, dt=dt)
+    with pytest.raises(ValueError, match="no room"):
+        C.derivative_limits(system, vmax=0.01, jmax=jmax, dt=dt)
