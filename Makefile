@@ -49,10 +49,10 @@ fuzz-parallel: $(VENV)/.installed
 	$(PY) tests/fuzz_merge.py results/fuzz_report.json results/fuzz/shard-*.json
 
 # the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32,
-# torque limits' infeasible timing)
+# the random families of issue 19 against the dense QP, torque limits' infeasible timing)
 test-limits: $(VENV)/.installed
-	LQTJAX_CONSTRAINED=full $(PY) -m pytest -q -p no:cacheprovider tests/constrained/test_constrained.py \
-		tests/mjx/test_torque_limits.py
+	LQTJAX_CONSTRAINED=full LQTJAX_LONG=1 $(PY) -m pytest -q -p no:cacheprovider \
+		tests/constrained tests/mjx/test_torque_limits.py
 
 # every opt-in test kept out of the 15-minute default (limits, decoupled float32, the tuning
 # timing run, the fuzz regressions of the parallel strategy)

@@ -124,3 +124,56 @@ def test_limits_hold_between_the_samples_with_dt():
         C.derivative_limits(system, vmax=vmax, dt=dt)
     with pytest.raises(ValueError, match="no room"):
         C.derivative_limits(system, vmax=0.01, jmax=jmax, dt=dt)
+
+
+def _cost(u, r, D, Ad, Bd, dt, N, q=1e4):
+    x, J = np.zeros(Ad.shape[0]), 0.0
+    for k in range(N):
+        e = r[k] - D @ x
+        J += dt / 2 * (q * e @ e + u[k] @ u[k])
+        x = Ad @ x + Bd @ u[k]
+    return J
+
+
+FAMILIES = [(plant, axes, speed) for plant in ("double", "triple") for axes in (2, 3)
+            for speed in (0.5, 1.0, 2.0, 4.0)]
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("plant,axes,speed", FAMILIES)
+def test_random_families_against_the_dense_qp(plant, axes, speed):
+    """Issue 19's families (double/triple integrator, 2-3 axes, path speed 0.5-4x vmax), float64
+    and float32, default settings: no max_iter stop; a path reported feasible holds its bounds
+    to FEASIBLE_VIOLATION (checked on x, u) and its cost is within 1e-3 of the dense QP's."""
+    vmax, amax, jmax, dt, N, B = 0.8, 3.0, 20.0, 0.02, 40, 4
+    for dtype in (jnp.float64, jnp.float32):
+        system = (lqt.systems.triple_integrator(axes, dtype=dtype) if plant == "triple"
+                  else lqt.systems.double_integrator(axes, dtype=dtype))
+        kw = dict(vmax=vmax, amax=amax, **({"jmax": jmax} if plant == "triple" else {}))
+        limits = C.derivative_limits(system, **kw)
+        r = random_waypoint_paths(jax.random.PRNGKey(axes * 10 + int(4 * speed)), B, 4, axes,
+                                  dt, N, speed=speed * vmax, dtype=dtype)
+        W = lqt.Weights(Q=1e4, P=1.0)
+        sol = C.solve_constrained(system, W, r, dt, limits)
+        assert not np.any(np.asarray(sol.status) == C.MAX_ITER), sol.iterations
+        n = system.n_states
+        Ad, Bd = (np.asarray(a, float) for a in zoh(system.A, system.B, dt))
+        for b in range(B):
+            if not bool(sol.feasible[b]):
+                continue
+            x, u = np.asarray(sol.x[b], float), np.asarray(sol.u[b], float)
+            v = x[:, axes:2 * axes]
+            acc = x[:, 2 * axes:] if plant == "triple" else u
+            assert np.abs(v).max() <= vmax * (1 + C.FEASIBLE_VIOLATION)
+            assert np.abs(acc).max() <= amax * (1 + C.FEASIBLE_VIOLATION)
+            if plant == "triple":
+                assert np.abs(u).max() <= jmax * (1 + C.FEASIBLE_VIOLATION)
+            rb = np.asarray(r[b], float)
+            sys64 = lqt.LinearSystem(*(jnp.asarray(a, jnp.float64) for a in system))
+            lim64 = C.Limits(*(jnp.asarray(a, jnp.float64) for a in limits))
+            _, u_qp = _dense_qp(sys64, W, rb, np.zeros(n), dt, lim64)
+
+            tol = 1e-3 if dtype == jnp.float64 else 3e-3
+            D = np.asarray(system.D, float)
+            c_qp = _cost(u_qp, rb, D, Ad, Bd, dt, N)
+            assert _cost(u[:-1], rb, D, Ad, Bd, dt, N) <= c_qp * (1 + tol) + 1e-9
