@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lqtjax.cli import limits, rest
+from lqtjax.cli import assemble, limits, rest
 from lqtjax.cli.inputs import DEFAULT_DT, check_dt, check_x0, read_inputs
 from lqtjax.cli.memory import (
     _chunk_plan,
@@ -29,12 +29,6 @@ from lqtjax.cli.memory import (
     solve_memory_bytes,
 )
 from lqtjax.files.atomic import AtomicFiles
-
-PREVIEW_REFERENCES = 4
-
-
-PREVIEW_AXES = 8
-
 
 OUTPUTS = ("trajectories.npz", "metadata.json", "preview.png", "overview.png")
 
@@ -73,47 +67,6 @@ def _check_options(args) -> None:
             raise ValueError(f"--{name} must be a finite number {'>' if name == 'speed' else '>='}"
                              f" 0, got {v}")
     rest.check_options(args)
-
-
-def plot_overview(t, y, reference, path, *, title: str) -> str:
-    """The first few responses (solid) and references (dashed); returns what was drawn.
-
-    ``p == 2``: the xy paths (:func:`lqtjax.paper.plotting.plot_xy_paths`); any other ``p``: each
-    axis
-    (the first ``PREVIEW_AXES``) against time, one panel per axis.
-    """
-    from lqtjax.paper import plotting
-
-    p = np.shape(y)[-1]
-    y = np.asarray(y).reshape(-1, *np.shape(y)[-2:])[:PREVIEW_REFERENCES]
-    ref = np.asarray(reference).reshape(-1, *np.shape(reference)[-2:])[:PREVIEW_REFERENCES]
-    if p == 2:
-        plotting.plot_xy_paths(y, references=ref, path=path, title=title)
-        return "xy paths"
-    rows = min(p, PREVIEW_AXES)
-    fig, axes = plotting.figure(nrows=rows, figsize=(6.5, 1.0 + 1.4 * rows))
-    t = np.asarray(t)
-    for i, ax in enumerate(axes):
-        for b in range(y.shape[0]):
-            ax.plot(t, y[b, :, i], "-", lw=1.3, color=f"C{b}")
-            ax.plot(t, ref[b, :, i], "--", lw=0.8, color=f"C{b}", alpha=0.7)
-        ax.set_ylabel(f"axis {i}")
-        ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel("t [s]")
-    axes[0].set_title(title)
-    plotting.save(fig, path)
-    return f"each axis against time ({rows} of {p} axes)"
-
-
-def plot_preview(point, t, reference, path, *, names: dict, units: dict, title: str) -> str:
-    """The first path: position, velocity, acceleration and control against time
-    (:func:`lqtjax.paper.plotting.plot_path_preview`); returns what was drawn."""
-    from lqtjax.paper import plotting
-
-    plotting.plot_path_preview(t, point.position, point.velocity, point.acceleration, point.u,
-                               path, reference=reference, axes=names["axes"],
-                               inputs=names["inputs"], units=units, title=title)
-    return "position, velocity, acceleration and control of the first path"
 
 
 EXPORTS = ("npz", "csv", "json", "ros")
@@ -172,14 +125,16 @@ def _earlier_run(out: Path) -> bool:
     return isinstance(meta, dict) and "input" in meta and "plant" in meta
 
 
-def remove_stale(out: Path, keep: dict[str, set[str]], *, chunked: bool) -> list[str]:
+def remove_stale(out: Path, keep: dict[str, set[str]], *, chunked: bool,
+                 joined: bool = False) -> list[str]:
     """Remove what an earlier run left in ``out`` that this run did not write; returns the
     names removed (relative to ``out``).
 
     ``keep`` maps the export folders (``paths``, ``ros``) to the file names this run wrote
     there. Only lqtjax's own outputs are touched: the per-path files (``*.csv``, ``*.json``) of
     ``paths/`` and ``ros/``, a chunked run's ``chunks/chunk_*.npz`` and ``manifest.json``, and,
-    after a chunked run, the one-piece files (``trajectories.npz`` and the PNGs).
+    after a chunked run whose chunks were not joined (``joined``), the one-piece files
+    (``trajectories.npz`` and the PNGs).
     """
     removed = []
 
@@ -196,10 +151,10 @@ def remove_stale(out: Path, keep: dict[str, set[str]], *, chunked: bool) -> list
                     rm(f)
             with contextlib.suppress(OSError):
                 (out / folder).rmdir()  # only if empty
-    if chunked:
+    if chunked and not joined:
         for name in ("trajectories.npz", "preview.png", "overview.png"):
             rm(out / name)
-    else:
+    elif not chunked:
         if (out / "chunks").is_dir():
             for f in sorted((out / "chunks").glob("chunk_*.npz")):
                 rm(f)
@@ -272,7 +227,7 @@ def _generate(args) -> int:
                                     **rest.settings(settle, plant)})
     if chunked:
         return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start,
-                                 plant, settle)
+                                 plant, settle, weights)
     res = solver.solve_chunk(flat, x0)
     shared = solver.shared()
     point = interpolate.at_samples(interpolate.Trajectory(
@@ -282,7 +237,7 @@ def _generate(args) -> int:
 
     start = time.perf_counter()
     mask = inputs.mask.reshape(-1, samples)  # each path's own samples, to its last waypoint
-    arrays = {"t": dt * np.arange(samples), **res, "G": shared["G"], "reference": flat,
+    arrays = {"t": assemble.time_grid(dt, samples), **res, "G": shared["G"], "reference": flat,
               "mask": mask, "length": inputs.length.reshape(-1)}
     if settle is not None:  # the exports run on to rest
         arrays.update(rest.arrays(point, res, plant, flat, inputs.scale.reshape(-1),
@@ -290,25 +245,13 @@ def _generate(args) -> int:
         rest.record(meta, arrays, inputs.path_ids, settle)
     names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
     err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
-    title = f"LQT, {plant.name} plant: path {inputs.path_ids[0]}"
     with AtomicFiles(out) as files:
         exports = _exports(out, wanted, arrays, point, names, inputs)
         with open(files.stage("trajectories.npz"), "wb") as f:
-            shaped = {k: (v.reshape((*batch, *v.shape[1:])) if k not in ("t", "G") else v)
-                      for k, v in arrays.items()}
-            np.savez(f, **shaped, A=np.asarray(plant.system.A), B=np.asarray(plant.system.B),
-                     D=np.asarray(plant.system.D), q=weights["q"], p=weights["p"],
-                     s=weights["s"], dt=dt, method=args.method, horizon=args.horizon,
-                     metadata=json.dumps(meta))
+            assemble.save_trajectories(f, arrays, batch, plant, weights, args, meta)
         with open(files.stage("metadata.json"), "w") as f:
             json.dump(meta, f, indent=2)
-        end = int(arrays["length"][0])  # the first path, without its padding
-        first = type(point)(*(a[0, :end] for a in point))
-        preview = plot_preview(first, arrays["t"][:end], flat[0, :end],
-                               files.stage("preview.png"), names=names, units=plant.units,
-                               title=title)
-        plot_overview(shared["t"], res["y"], flat, files.stage("overview.png"),
-                      title="LQT (solid) and references (dashed)")
+        preview = assemble.save_plots(files, arrays, point, names, plant, inputs.path_ids)
     write_s = time.perf_counter() - start
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
@@ -339,11 +282,13 @@ def _generate(args) -> int:
 
 
 def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start, plant,
-                      settle):
+                      settle, weights):
     """The batch in chunks under ``out/chunks`` with a manifest; resumes an interrupted run.
 
     With ``--end rest`` each chunk finds where its paths come to rest, as the one-piece run
-    does, from the chunk's own solution (the references do not interact)."""
+    does, from the chunk's own solution (the references do not interact). A finished run whose
+    joined results fit in ``--max-memory`` also writes the one-piece files
+    (:mod:`lqtjax.cli.assemble`)."""
     from lqtjax import batch as lqt_batch
     from lqtjax.paths import trajectory as interpolate
 
@@ -351,19 +296,23 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
     samples = flat.shape[1]
     mask = inputs.mask.reshape(-1, samples)
     length = inputs.length.reshape(-1)
-    extras = (mask, length) if settle is None else (mask, length, inputs.scale.reshape(-1))
-    extras += () if x0 is None else (x0,)
+    scale = inputs.scale.reshape(-1)
+    # the row numbers: the float64 references and scales of a chunk's rows, as the one-piece
+    # run has them (jax.device_put under sharding rounds floats to float32 without x64)
+    extras = (np.arange(flat.shape[0]), mask, length) + (() if x0 is None else (x0,))
 
-    def solve_chunk(refs, mask_c, length_c, *more):  # refs: sharded over the local devices
-        scale_c, x0_c = (more[:1], more[1:]) if settle is not None else ((), more)
+    def solve_chunk(refs, rows, mask_c, length_c, *x0_c):  # sharded over the local devices
+        rows = np.asarray(rows)
         res = dict(solver.solve_chunk(refs, *x0_c))
         found = {"mask": np.asarray(mask_c), "length": np.asarray(length_c)}
         if settle is not None:
             point = interpolate.at_samples(interpolate.Trajectory(
                 solver.shared()["t"], res["x"], res["u"], res["du"],
                 np.asarray(args.method == "discrete"), plant.system))
-            found = rest.arrays(point, res, plant, refs, scale_c[0], found["length"], inputs.dt)
-        return {**res, **solver.shared(), "reference": np.asarray(refs), **found}
+            found = rest.arrays(point, res, plant, flat[rows], scale[rows], found["length"],
+                                inputs.dt)
+        return {**res, **solver.shared(), "t": assemble.time_grid(inputs.dt, samples),
+                "reference": flat[rows], **found}
 
     out.mkdir(parents=True, exist_ok=True)
     manifest = lqt_batch.run_chunks(
@@ -372,26 +321,58 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         resume=not args.no_resume)
     solve_s = time.perf_counter() - start
     meta = dict(meta)  # the settings hashed into the digest, and now what came of them
-    if settle is not None and getattr(manifest, "complete", True):
-        found = lqt_batch.load_results(out, ["settled", "settle_time", "rest_ratio"])
+    complete = bool(getattr(manifest, "complete", True))
+    arrays, joined = None, {}
+    if complete:
+        arrays, joined = _join(out, args.max_memory)
+    if settle is not None and complete:
+        found = arrays or lqt_batch.load_results(out, ["settled", "settle_time", "rest_ratio"])
         rest.record(meta, found, inputs.path_ids, settle)
     with AtomicFiles(out) as files:
         with open(files.stage("metadata.json"), "w") as f:
             json.dump(meta, f, indent=2)
+        if arrays is not None:  # the same one-piece files as a run in one piece
+            with open(files.stage("trajectories.npz"), "wb") as f:
+                assemble.save_trajectories(f, arrays, meta["batch_shape"], plant, weights, args,
+                                           meta)
+            point = assemble.first_paths(arrays, plant, args.method, 1)
+            names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
+            joined["preview_shows"] = assemble.save_plots(files, arrays, point, names, plant,
+                                                          inputs.path_ids)
+    if arrays is not None:
+        err = np.linalg.norm(arrays["y"] - arrays["reference"], axis=-1)[mask]
+        joined.update(max_path_error=float(err.max()),
+                      rms_path_error=float(np.sqrt((err**2).mean())),
+                      peak_control=float(np.abs(arrays["u"]).max()),
+                      trajectories=str(out / "trajectories.npz"),
+                      preview=str(out / "preview.png"))
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
         "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
         "references": int(flat.shape[0]), "samples": samples, "chunked": True,
-        "chunk_size": plan.chunk_size, "chunks": plan.n_chunks,
-        "complete": bool(getattr(manifest, "complete", True)),
+        "chunk_size": plan.chunk_size, "chunks": plan.n_chunks, "complete": complete,
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
         "results": str(out / "chunks"), "load_with": "lqtjax.batch.load_results(out)",
-        **rest.summary(meta),
+        **joined, **rest.summary(meta),
     }
     if earlier:
-        summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True)
+        summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True,
+                                                       joined=arrays is not None)
     print(json.dumps(summary, indent=2))
     return 0
+
+
+def _join(out: Path, budget: float) -> tuple[dict | None, dict]:
+    """The chunks of a finished run joined, if they fit in ``budget`` bytes, else ``None`` and
+    the summary's note why not."""
+    from lqtjax import batch as lqt_batch
+
+    need = assemble.joined_bytes(lqt_batch.read_manifest(out))
+    if need > budget:
+        return None, {"trajectories": None, "not_assembled": (
+            f"the joined results ({_size(need)}) exceed --max-memory {_size(budget)}: no "
+            "trajectories.npz or PNGs; read the chunks with lqtjax.batch.load_results(out)")}
+    return lqt_batch.load_results(out), {}
 
 
 def add_parser(sub) -> None:
@@ -458,7 +439,9 @@ def add_parser(sub) -> None:
                           f"feasible exit {limits.EXIT_NOT_FEASIBLE}")
     gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
                      help="solve in chunks of B references under OUT/chunks with a manifest, "
-                          "resumable (default: chunks only when the batch exceeds --max-memory)")
+                          "resumable, then join them into trajectories.npz if that fits "
+                          "--max-memory (default: chunks only when the batch exceeds "
+                          "--max-memory)")
     gen.add_argument("--no-resume", action="store_true",
                      help="with chunks: start afresh instead of keeping finished chunks")
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -16,7 +16,7 @@ import pytest
 
 import lqtjax as lqt
 from lqtjax import cli
-from lqtjax.cli import generate, inputs, memory
+from lqtjax.cli import assemble, generate, inputs, memory
 from lqtjax.files import atomic as lqt_io
 from lqtjax.files import formats
 from lqtjax.files.atomic import save_json, save_npz
@@ -211,7 +211,7 @@ def test_late_failure_keeps_old_outputs(tmp_path, old_out, capsys, monkeypatch):
     """A failure while writing the preview leaves neither a new npz nor a temporary."""
     def plot_preview(*args, **kwargs):
         raise ValueError("preview failed")
-    monkeypatch.setattr(generate, "plot_preview", plot_preview)
+    monkeypatch.setattr(assemble, "plot_preview", plot_preview)
     np.savez(tmp_path / "in.npz", reference=_line(), dt=5e-3)
     assert cli.main(["generate", "--input", str(tmp_path / "in.npz"), "--out", str(old_out)]) == 2
     assert "preview failed" in capsys.readouterr().err
@@ -484,6 +484,37 @@ def test_chunked_equals_whole_and_resumes(tmp_path, example_run, capsys):
     capsys.readouterr()
     assert {p.name: p.stat().st_mtime_ns for p in (out / "chunks").iterdir()} == stamps
     assert json.loads((out / "metadata.json").read_text())["dt"] == float(EXAMPLE_DT)
+
+
+def test_chunked_run_leaves_the_one_piece_files(tmp_path, capsys):
+    """A finished chunked run also writes trajectories.npz (same keys, shapes, dtypes and
+    values as the one-piece run, t in float64) and the PNGs; above --max-memory it says why
+    not."""
+    common = ["generate", "--input", str(formats.example_waypoints()), "--dt", EXAMPLE_DT,
+              "--q", "1e4,5e3", "--no-progress"]
+    whole, chunked = tmp_path / "whole", tmp_path / "chunked"
+    assert cli.main([*common, "--out", str(whole)]) == 0
+    capsys.readouterr()
+    assert cli.main([*common, "--out", str(chunked), "--chunk-size", "2"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["trajectories"] == str(chunked / "trajectories.npz")
+    assert sorted(os.listdir(chunked)) == sorted([*os.listdir(whole), "chunks", "manifest.json"])
+    want, got = np.load(whole / "trajectories.npz"), np.load(chunked / "trajectories.npz")
+    assert sorted(got.files) == sorted(want.files)
+    assert want["t"].dtype == got["t"].dtype == np.float64
+    for name in want.files:
+        assert got[name].dtype == want[name].dtype and got[name].shape == want[name].shape, name
+        if name == "du":  # the interpolant's slopes: rounded unlike in a batch of 2 rows, not 3
+            np.testing.assert_allclose(got[name], want[name], rtol=1e-5, atol=1e-4)
+        else:
+            np.testing.assert_array_equal(got[name], want[name], err_msg=name)
+    assert (chunked / "preview.png").stat().st_size > 1000
+    # too big to join: the chunks stay, the one-piece files of the earlier run go
+    assert cli.main([*common, "--out", str(chunked), "--chunk-size", "2",
+                     "--max-memory", "1K"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["trajectories"] is None and "load_results" in summary["not_assembled"]
+    assert not (chunked / "trajectories.npz").exists() and not (chunked / "preview.png").exists()
 
 
 def test_hard_limits_from_the_command_line(tmp_path, capsys):
