@@ -37,8 +37,9 @@ The config (every table optional but ``[references]`` needs ``file`` or the buil
     out = "results/tune"
 
 Writes, together (:class:`lqtjax.files.atomic.AtomicFiles`) into ``out``: ``weights.json`` (the
-tuned
-``Q, P, S`` and ``Kp``, the paper's start, the held-out scores and the run's facts),
+tuned ``Q, P, S`` and ``Kp``, the paper's start, the held-out scores and the run's facts: the
+limits applied, each with where it came from, and the warnings, e.g. an MJCF whose joint ranges
+MuJoCo read in degrees while the references leave them by far),
 ``history.csv`` and ``history.json`` (the :class:`LossTerms` per step) and ``loss.png``.
 """
 
@@ -207,6 +208,22 @@ def load_references(cfg: dict, path: Path, kind: str, p: int, dt: float) -> np.n
     return np.asarray(jnp.concatenate([jnp.repeat(r[:, :1], lead, axis=1), r], axis=1))
 
 
+def angle_warnings(cfg: dict, path: Path, plant: dict, refs) -> list[str]:
+    """Warnings on the model's angle unit: an MJCF without ``<compiler angle="radian"/>`` whose
+    joint ranges (read in degrees, MuJoCo's default) the joint-space references leave by far
+    (:func:`lqtjax.mjx.load.degree_range_warning`)."""
+    if plant["kind"] != "computed_torque" or _get(cfg, "plant", "space", "joint", str,
+                                                   path) != "joint":
+        return []
+    from lqtjax.mjx import load
+
+    unit = load.angle_unit(plant["model"])
+    if unit != "degree":
+        return []
+    warning = load.degree_range_warning(load.load_model(plant["model"], warn=False), unit, refs)
+    return [] if warning is None else [warning]
+
+
 def _trainable(cfg, path, init):
     from lqtjax import tuning as tn
 
@@ -278,6 +295,9 @@ def run_tune(config_path, out: str | None = None, *, progress: bool = True) -> d
         raise ValueError(f"{path}: [references] held_out must be in [0, B = {refs.shape[0]}), "
                          f"got {held}")
     train, test = refs[: refs.shape[0] - held], refs[refs.shape[0] - held:]
+    warnings = angle_warnings(cfg, path, plant, refs)
+    for warning in warnings:  # also in the summary
+        print(f"lqtjax tune: warning: {warning}", file=sys.stderr)
     with contextlib.redirect_stdout(sys.stderr):  # progress lines (no tqdm) off the JSON
         res = _tune(tn, prob, init, train, cfg, path, progress)
     w = res.weights
@@ -285,7 +305,7 @@ def run_tune(config_path, out: str | None = None, *, progress: bool = True) -> d
         "weights": {"Q": _tolist(w.Q), "P": _tolist(w.P), "S": _tolist(w.S), "Kp": _tolist(res.kp)},
         "initial": {"Q": _tolist(np.exp(init.log_q)), "P": _tolist(np.exp(init.log_p)),
                     "Kp": _tolist(None if init.log_kp is None else np.exp(init.log_kp))},
-        "limits": plant.pop("limits"),
+        "limits": plant.pop("limits"), "warnings": warnings,
         "plant": plant, "references": {"train": int(train.shape[0]), "held_out": int(held),
                                        "samples": int(refs.shape[1]), "axes": p},
         "best_step": int(res.best_step), "best_loss": float(res.best_loss), "mode": res.mode,

@@ -9,6 +9,9 @@
   ``ctrlrange`` as command limits, joint ``range`` as position limits. The plant factories use
   them for every limit that is not given.
 * :func:`with_payload`, :func:`joint_inertia` -- a point mass at a site; ``diag M(q)``.
+* :func:`angle_unit`, :func:`degree_range_warning` -- MuJoCo reads an MJCF's angles in degrees
+  unless ``<compiler angle="radian"/>`` says otherwise: joint ranges written in radians then
+  become 57 times narrower, which joint references then leave by far.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import copy
 import os
 import warnings
+import xml.etree.ElementTree as ET
 from typing import NamedTuple
 
 import mujoco
@@ -241,3 +245,48 @@ def check_task_jacobian(m: mujoco.MjModel, site: int, axes: tuple[int, ...],
             f"rank {int(np.sum(s > rcond * s[0]))} < {len(axes)}); give q_check, or a keyframe "
             "'home', at a configuration away from the singularity, or other task_axes"
         )
+
+
+def angle_unit(model) -> str | None:
+    """The unit MuJoCo read an MJCF's angles in (joint ``range`` of hinges, ...): ``"radian"``
+    or ``"degree"`` (MuJoCo's default, without ``<compiler angle="radian"/>``); None for a
+    built-in, a URDF (always radians), an ``MjModel`` or an XML that does not parse here."""
+    if not isinstance(model, str | os.PathLike) or model in BUILTIN_MODELS:
+        return None
+    try:
+        if isinstance(model, str) and model.lstrip().startswith("<"):
+            root = ET.fromstring(model)
+        elif os.path.isfile(model) and not os.fspath(model).lower().endswith(".urdf"):
+            root = ET.parse(model).getroot()
+        else:
+            return None
+    except (ET.ParseError, OSError):
+        return None
+    if root.tag != "mujoco":
+        return None
+    units = [c.get("angle") for c in root.iter("compiler") if c.get("angle")]
+    return units[-1] if units else "degree"
+
+
+def degree_range_warning(m: mujoco.MjModel, unit: str | None, reference: ArrayLike) -> str | None:
+    """A warning when an MJCF read in degrees (``unit``, :func:`angle_unit`) has hinge ranges
+    that the joint-space ``reference`` ``(..., nq)`` [rad] leaves by far (by more than the
+    range's width): ranges most likely written in radians. None otherwise."""
+    r = np.asarray(reference, float)
+    if unit != "degree" or m.nq != m.nv or r.shape[-1] != m.nq:
+        return None
+    far = []
+    for j in range(m.njnt):
+        if not m.jnt_limited[j] or m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
+            continue
+        lo, hi = (float(v) for v in m.jnt_range[j])
+        q = r[..., m.jnt_qposadr[j]]
+        if max(lo - q.min(), q.max() - hi) > hi - lo:
+            far.append(f"joint {m.joint(j).name or j!r}: range [{np.degrees(lo):.4g}, "
+                       f"{np.degrees(hi):.4g}] deg = [{lo:.3g}, {hi:.3g}] rad, references "
+                       f"[{q.min():.3g}, {q.max():.3g}] rad")
+    if not far:
+        return None
+    return ("the MJCF has no <compiler angle=\"radian\"/>, so MuJoCo read its joint ranges in "
+            "degrees (its default), and the references leave them by far: " + "; ".join(far)
+            + "; if the ranges are in radians, add <compiler angle=\"radian\"/> to the model")

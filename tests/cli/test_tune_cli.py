@@ -45,6 +45,7 @@ def test_tune_end_to_end(tmp_path, capsys, monkeypatch):
     assert summary["references"] == {"train": 2, "held_out": 1, "samples": 81, "axes": 2}
     assert summary["mode"] == "forward" and summary["steps_run"] == 3
     assert summary["limits"] == {"u_max": {"value": 8.0, "from": "config"}}  # the limits applied
+    assert summary["warnings"] == []
     hist = json.loads((out / "history.json").read_text())
     with open(out / "history.csv") as f:
         rows = list(csv.DictReader(f))
@@ -121,3 +122,49 @@ def test_reference_file_shape_is_checked(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "refs.npz: 'reference' must have shape (B, N+1, 2)" in err and "(2, 11, 3)" in err
     assert not (tmp_path / "o").exists()
+
+
+_MJCF = """<mujoco>
+  {compiler}
+  <worldbody>
+    <body name="bar">
+      <joint name="hinge" type="hinge" axis="0 0 1" range="-3 3" limited="true"/>
+      <geom type="capsule" fromto="0 0 0 0.5 0 0" size="0.02" mass="1"/>
+      <site name="ee" pos="0.5 0 0"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="hinge" gear="1" ctrlrange="-5 5" ctrllimited="true"/></actuator>
+</mujoco>
+"""
+
+
+class _Stop(Exception):
+    pass
+
+
+@pytest.mark.parametrize("compiler", ["", '<compiler angle="radian"/>'])
+def test_mjcf_ranges_in_degrees_are_warned_of(tmp_path, capsys, monkeypatch, compiler):
+    """An MJCF without <compiler angle="radian"/>: MuJoCo reads range="-3 3" in degrees, and
+    joint references at 0.5 rad leave it by far: warned of (stderr, the summary's warnings),
+    with the limits applied and where they came from; in radians, no warning."""
+    (tmp_path / "arm.xml").write_text(_MJCF.format(compiler=compiler))
+    cfg_path = tmp_path / "tune.toml"
+    cfg_path.write_text('[plant]\nkind = "computed_torque"\nmodel = "arm.xml"\nspace = "joint"\n'
+                        "[references]\nbatch = 2\nn_steps = 60\nlead = 10\nextent = 0.1\n")
+    cfg = command.read_config(cfg_path)
+    _, plant = command.build_problem(cfg, cfg_path)
+    assert plant["limits"] == {"tau_max": {"value": [5.0], "from": "model"}}  # the ctrlrange
+    refs = command.load_references(cfg, cfg_path, "computed_torque", 1, plant["dt"])
+    got = command.angle_warnings(cfg, cfg_path, plant, refs)
+    if compiler:
+        assert got == []
+        return
+    assert len(got) == 1 and "<compiler angle=\"radian\"/>" in got[0] and "'hinge'" in got[0]
+    assert "[-3, 3] deg" in got[0]
+
+    def stop(*args, **kwargs):  # the warning comes before the (long) MJX tuning
+        raise _Stop
+    monkeypatch.setattr(command, "_tune", stop)
+    with pytest.raises(_Stop):
+        command.run_tune(cfg_path, str(tmp_path / "out"))
+    assert "lqtjax tune: warning: the MJCF has no <compiler" in capsys.readouterr().err

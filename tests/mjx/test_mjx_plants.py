@@ -335,3 +335,21 @@ def test_helpers():
     ctrl = mp.AffineController.from_trajectory(g, x, u, DT)
     np.testing.assert_allclose(np.einsum("kmn,kn->km", g, x) + ctrl.feedforward, u, atol=1e-12)
     np.testing.assert_allclose(mp.joint_inertia("hydraulic_hinge"), [1.0])
+
+
+def test_angle_unit_and_the_degree_range_warning(tmp_path):
+    """MuJoCo's default angle unit for MJCF is degrees; URDF and the built-ins give None."""
+    from lqtjax.mjx import load
+
+    body = ('<worldbody><body><joint name="j" type="hinge" range="-90 90" limited="true"/>'
+            '<geom type="sphere" size="0.1" mass="1"/></body></worldbody>')
+    mjcf = f"<mujoco>{body}</mujoco>"
+    assert load.angle_unit(mjcf) == "degree"
+    assert load.angle_unit(f'<mujoco><compiler angle="radian"/>{body}</mujoco>') == "radian"
+    (tmp_path / "a.urdf").write_text("<robot name='r'><link name='l'/></robot>")
+    assert load.angle_unit(tmp_path / "a.urdf") is None and load.angle_unit("two_link") is None
+    m = load.load_model(mjcf, warn=False)  # +-90 deg = +-1.57 rad: references of 2 rad are near
+    assert load.degree_range_warning(m, "degree", np.full((1, 5, 1), 2.0)) is None
+    far = load.degree_range_warning(m, "degree", np.full((1, 5, 1), 5.0))
+    assert far is not None and "joint 'j'" in far
+    assert load.degree_range_warning(m, "radian", np.full((1, 5, 1), 5.0)) is None
