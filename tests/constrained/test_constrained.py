@@ -37,9 +37,18 @@ def _ipm(H, g, G, h, iters=200):
         mu = s @ lam / nc
         if max(np.abs(rd).max(), np.abs(rp).max()) < 1e-13 and mu < 1e-14:
             break
+        if mu < 1e-20:  # converged as far as rounding allows: further steps only drive s and
+            break       # lambda to underflow (0/0 in lam/s: a NaN, "singular matrix")
         rhs_c = -s * lam + 0.1 * mu
         Mk = H + G.T @ (G * (lam / s)[:, None])
-        du = np.linalg.solve(Mk, -rd - G.T @ ((rhs_c + lam * rp) / s))
+        try:
+            du = np.linalg.solve(Mk, -rd - G.T @ ((rhs_c + lam * rp) / s))
+        except np.linalg.LinAlgError:
+            # nearly parallel active rows (a terminal row on a final limit row) drive lam/s to
+            # 1e20 near the optimum; the Newton matrix is then singular in float64: stop there
+            if mu < 1e-10 and max(np.abs(rd).max(), np.abs(rp).max()) < 1e-8:
+                break
+            raise
         ds = -rp - G @ du
         dl = (rhs_c - lam * ds) / s
         a = 1.0
