@@ -16,6 +16,11 @@ from lqtjax.core.discretize import zoh
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights
 
+# The LQ passes of every ADMM iteration are latency-bound on a CPU (a few us of loop overhead
+# per step of small matrix-vector products). Unrolling the two scans by 4 cut one solve
+# (6 axes, triple integrator, N = 200, B = 1, 190 iterations) from 257 to 175 ms for 1.6 s more
+# compile; 8 gave 206 ms, 16 490 ms (same iterates, bit for bit).
+UNROLL = 4
 
 class _Rows(NamedTuple):
     """Constraint rows scaled by their bounds: stage ``z_k = Cx x_k + Cu u_k`` and final
@@ -166,14 +171,14 @@ def _lq(f: _Factor, x0, qx, qu, qN, j=0):
         # p_k = qx_k + K'qu_k + (Ad + Bd K)' p_{k+1} = qx_k + Ad' p_{k+1} + K' hu
         return qx_k + f.Ad.T @ p + K[j].T @ hu, -Hinv[j] @ hu
 
-    _, kff = lax.scan(back, qN, (f.K, f.Hinv, qx, qu), reverse=True)
+    _, kff = lax.scan(back, qN, (f.K, f.Hinv, qx, qu), reverse=True, unroll=UNROLL)
 
     def fwd(x, xs):
         K, k = xs
         u = K[j] @ x + k
         return f.Ad @ x + f.Bd @ u, (x, u)
 
-    xN, (x, u) = lax.scan(fwd, x0, (f.K, kff))
+    xN, (x, u) = lax.scan(fwd, x0, (f.K, kff), unroll=UNROLL)
     return jnp.concatenate([x, xN[None]]), u
 
 
