@@ -161,6 +161,8 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=None, help="default 5 (3 for N = 100000)")
     parser.add_argument("--methods", default="continuous",
                         help="comma-separated: continuous,discrete")
+    parser.add_argument("--fused-max-batch", type=int, default=4096,
+                        help="skip the fused strategy above this batch (its compile takes minutes)")
     args = parser.parse_args(argv)
     sizes = QUICK if args.quick else FULL
     repeats = args.repeats or (2 if args.quick else 5)
@@ -173,26 +175,40 @@ def main(argv=None):
         print("warning: no accelerator; this is the GPU benchmark", flush=True)
     print(HEADER, flush=True)
     rows, errors, floors = [], [], {}
+    acc, rev, skipped = [], [], []
+
+    def report(done):
+        return {
+            "machine": info, "device_kind": info["device_kind"], "quick": args.quick,
+            "complete": done, "skipped": skipped,
+            "problem": {"dt": DT, "q": 1e4, "p": 1.0, "dtype": "float32"},
+            "floor": "jitted r (B,N+1,p) -> x,u,y,h-shaped arrays by elementwise ops; bytes = "
+                     "read r + write x,u,y,h",
+            "rows": rows, "accuracy": acc, "reverse_mode": rev, "errors": errors,
+            "wall_s": time.perf_counter() - t_start,
+        }
+
     for case, (batch, n_steps, dof) in sizes.items():
         calls = ("direct", "jit") if case == "B16k" else ("direct",)
         reps = long_repeats if case == "B1_long" else repeats
         for method in methods:
             for strategy in STRATEGIES:
+                if strategy == "fused" and batch > args.fused_max_batch:
+                    # Pallas' fused kernel compiled for over 5 minutes at B = 16384 (H100, jax
+                    # 0.11.2); skipped so that one run answers everything else
+                    skipped.append(f"{case} {method} fused (B {batch} > --fused-max-batch)")
+                    print(f"skipped {skipped[-1]}", flush=True)
+                    continue
                 for call in calls:
                     run_case(rows, errors, case, batch, dof, jnp.float32, method, strategy, reps,
                              floors, n_steps=n_steps, call=call)
+                    save_json(Path(args.out), report(False))  # partial: a run cut off keeps it
     b1 = sizes["B1"]
-    acc = accuracy(b1[0], b1[1], b1[2], methods)
+    acc += accuracy(b1[0], b1[1], b1[2], methods)
+    save_json(Path(args.out), report(False))
     lng = sizes["B1_long"]
-    rev = reverse_memory(lng[1], lng[2], methods, long_repeats)
-    report = {
-        "machine": info, "device_kind": info["device_kind"], "quick": args.quick,
-        "problem": {"dt": DT, "q": 1e4, "p": 1.0, "dtype": "float32"},
-        "floor": "jitted r (B,N+1,p) -> x,u,y,h-shaped arrays by elementwise ops; bytes = "
-                 "read r + write x,u,y,h",
-        "rows": rows, "accuracy": acc, "reverse_mode": rev, "errors": errors,
-        "wall_s": time.perf_counter() - t_start,
-    }
+    rev += reverse_memory(lng[1], lng[2], methods, long_repeats)
+    report = report(True)
     print("\n" + HEADER)
     for r in rows:
         print(format_row(r))

@@ -4,11 +4,15 @@ import os
 import sys
 from pathlib import Path
 
-# see lqtjax/__init__.py: XLA:CPU's concurrency-optimised scheduler deadlocked the solve; set
-# before jax starts its backend (also inherited by the CLI subprocesses and notebook kernels)
-_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-if _FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+# lqtjax/core/xla_flags.py sets lqtjax's XLA flags when lqtjax is imported (before any
+# computation; also in the CLI subprocesses and notebook kernels, which inherit XLA_FLAGS). The
+# tests add XLA's backend optimisation level 0 (LQTJAX_TEST_OPT=1..3 sets another, "keep" leaves
+# XLA's default): with it XLA:CPU compiles a solve another 2-3x faster, and the suite's runs are
+# short (tests/core/test_schemes.py, cold: 52 s -> 37 s with both).
+_OPT = os.environ.get("LQTJAX_TEST_OPT", "0")
+if _OPT != "keep" and "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                               + f" --xla_backend_optimization_level={_OPT}").strip()
 
 # see lqtjax/core/xla_flags.py: a one-thread intra-op pool, so that jaxlib's batched LAPACK
 # kernels cannot deadlock (set here too, in case anything starts the backend before lqtjax)

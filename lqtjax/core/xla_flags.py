@@ -6,9 +6,40 @@ import os
 # result never ready; about half the runs of a short script) when its concurrency-optimised
 # scheduler was on; off, 10 of 10 runs passed. The flag is read when the CPU backend starts,
 # so it is set here, before any computation; LQTJAX_KEEP_XLA_FLAGS=1 leaves XLA_FLAGS alone.
-_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-if not os.environ.get("LQTJAX_KEEP_XLA_FLAGS") and _FLAG not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _FLAG).strip()
+#
+# XLA:CPU's new fusion emitters (the default in jaxlib 0.10) spend a third of the compile of a
+# solve for no gain here: with --xla_cpu_use_fusion_emitters=false the compile of one solve falls
+# from 3.3-5.1 s to 2.1-4.0 s (2-core CPU, jaxlib 0.10.2) while the run takes the same time and
+# gives the same bits (B = 1024, N = 4000, float32: 1.37 s against 1.40 s). jaxlib 0.11 no longer
+# knows the flag (an unknown flag aborts the process), so it is set for jaxlib 0.10 only.
+# A flag the user's XLA_FLAGS already names (either value) is left as the user set it.
+
+
+def _jaxlib_version() -> tuple[int, int]:
+    """``(major, minor)`` of the installed jaxlib, without importing it; ``(0, 0)`` if unknown."""
+    try:
+        from importlib.metadata import version
+
+        major, minor = version("jaxlib").split(".")[:2]
+        return int(major), int(minor)
+    except Exception:  # not installed as a distribution, or an odd version string
+        return 0, 0
+
+
+_FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false",
+          *(("--xla_cpu_use_fusion_emitters=false",) if _jaxlib_version() == (0, 10) else ()))
+
+
+def _add_flags(flags: str, wanted=_FLAGS) -> str:
+    """``flags`` (an XLA_FLAGS string) with each of ``wanted`` appended unless it names it."""
+    for flag in wanted:
+        if flag.split("=")[0] not in flags:
+            flags = (flags + " " + flag).strip()
+    return flags
+
+
+if not os.environ.get("LQTJAX_KEEP_XLA_FLAGS"):
+    os.environ["XLA_FLAGS"] = _add_flags(os.environ.get("XLA_FLAGS", ""))
 
 # The root of that deadlock (the flag above only makes it rarer): jaxlib 0.10.x's batched LAPACK
 # kernels (lapack_*_ffi) split a batch worth more than about 2e5 flops into chunks on XLA's
