@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from lqtjax.cli import assemble, limits, rest
+from lqtjax.cli import model as joint_model
 from lqtjax.cli.inputs import DEFAULT_DT, check_dt, check_x0, read_inputs
 from lqtjax.cli.memory import (
     _chunk_plan,
@@ -179,6 +180,15 @@ def _generate(args) -> int:
                          f"{args.format!r}")
     start = time.perf_counter()
     inputs = read_inputs(args)
+    args.unit = args.unit or ("rad" if getattr(args, "model", None) else "m")
+    model_warnings, from_model = joint_model.apply(args, inputs)
+    if model_warnings or from_model:
+        inputs = inputs._replace(source={
+            **inputs.source, "warnings": inputs.source.get("warnings", []) + model_warnings,
+            **({"limits_from_model": {"model": args.model, **from_model}} if from_model else {})})
+    # with limits (given, or read from --model) the default method is the one they solve in
+    limited = any(getattr(args, k) is not None for k in limits.LIMIT_OPTIONS)
+    args.method = args.method or ("discrete" if limited else "continuous")
     for warning in inputs.source.get("warnings", []):  # also in the summary and metadata.json
         print(f"lqtjax generate: warning: {warning}", file=sys.stderr)
     dt, p = inputs.dt, inputs.reference.shape[-1]
@@ -256,6 +266,7 @@ def _generate(args) -> int:
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
         "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
+        **{k: inputs.source[k] for k in ("limits_from_model",) if k in inputs.source},
         "references": n_refs, "samples": samples, "axes": p, "axis_names": inputs.axes,
         "dt": dt, "plant": plant.name, "method": args.method, "horizon": args.horizon,
         **{k: v.tolist() for k, v in weights.items()},
@@ -349,6 +360,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
         "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
+        **{k: inputs.source[k] for k in ("limits_from_model",) if k in inputs.source},
         "references": int(flat.shape[0]), "samples": samples, "chunked": True,
         "chunk_size": plan.chunk_size, "chunks": plan.n_chunks, "complete": complete,
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
@@ -408,7 +420,12 @@ def add_parser(sub) -> None:
                      help="double (double integrator per axis, default), triple (jerk input: "
                           "continuous acceleration), hydraulic (the §6 servo per axis) or a "
                           "path to an .npz with A, B, D")
-    gen.add_argument("--unit", default="m", help="unit of the positions, e.g. m or rad (m)")
+    gen.add_argument("--model", default=None, metavar="URDF|MJCF|NAME",
+                     help="a robot whose joints are the axes (joint space, radians): warns of "
+                          "references outside its joint ranges, and a URDF's joint velocity "
+                          "limits are the default --vmax")
+    gen.add_argument("--unit", default=None,
+                     help="unit of the positions, e.g. m or rad (m; rad with --model)")
     gen.add_argument("--q", default="1e4", help="tracking weight, one or one per output, e.g. "
                                                 "1e4,1e4,5e3 (1e4)")
     gen.add_argument("--p", default="1", help="control weight, one or one per input (1)")
@@ -417,7 +434,8 @@ def add_parser(sub) -> None:
                      help="outputs besides trajectories.npz, comma separated: csv, json "
                           "(paths/<id>.csv|json per path), ros (ros/<id>.csv: time_from_start, "
                           "positions, velocities, accelerations) (npz)")
-    gen.add_argument("--method", choices=("continuous", "discrete"), default="continuous")
+    gen.add_argument("--method", choices=("continuous", "discrete"), default=None,
+                     help="continuous (default) or discrete (ZOH; the default with limits)")
     gen.add_argument("--horizon", choices=("finite", "infinite", "infinite_paper"),
                      default="finite")
     gen.add_argument("--x64", action="store_true", help="solve in float64")
@@ -428,8 +446,8 @@ def add_parser(sub) -> None:
                           f"{_size(budget)})")
     for name, what in (("vmax", "velocity"), ("amax", "acceleration"), ("jmax", "jerk")):
         gen.add_argument(f"--{name}", default=None, metavar="LIMIT",
-                         help=f"hard {what} limit, one or one per axis, e.g. 1,1,0.5 (needs "
-                              "--method discrete; jerk needs --plant triple)")
+                         help=f"hard {what} limit, one or one per axis, e.g. 1,1,0.5 (solved "
+                              "with --method discrete; jerk needs --plant triple)")
     gen.add_argument("--umax", default=None, metavar="LIMIT",
                      help="hard limit on the input, one or one per input (--method discrete)")
     gen.add_argument("--max-deviation", type=float, default=None, metavar="D",
