@@ -28,6 +28,7 @@ from lqtjax.core.discretize import zoh
 from lqtjax.core.riccati import RiccatiSolution
 from lqtjax.core.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.core.system import LinearSystem, rest_state
+from lqtjax.core.tv import TVSolution, TVSystem, solve_tv
 from lqtjax.core.weights import Weights
 from lqtjax.files import formats
 from lqtjax.paper import baseline as baselines
@@ -112,6 +113,8 @@ __all__ = [
     "LinearSystem",
     "RiccatiSolution",
     "Solution",
+    "TVSolution",
+    "TVSystem",
     "Trajectory",
     "Weights",
     "are",
@@ -145,6 +148,7 @@ __all__ = [
     "solve_constrained",
     "solve_continuous_are",
     "solve_discrete_are",
+    "solve_tv",
     "status_messages",
     "systems",
     "time_scale",

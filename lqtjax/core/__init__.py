@@ -5,8 +5,9 @@ Owns the plant container (:mod:`~lqtjax.core.system`), the weights, the two disc
 run the recursions (sequential, blocked, parallel: :mod:`~lqtjax.core.strategies`; the Pallas
 kernels: :mod:`~lqtjax.core.fused`), the backward Riccati pass (15)-(16)
 (:mod:`~lqtjax.core.riccati`), the adjoint (17)-(18) (:mod:`~lqtjax.core.adjoint`), the forward
-pass (19) (:mod:`~lqtjax.core.forward`), the algebraic Riccati equations
-(:mod:`~lqtjax.core.are`), input validation and the one-call entry point
+pass (19) (:mod:`~lqtjax.core.forward`), the time-varying discrete LQT
+(:mod:`~lqtjax.core.tv`, its passes in :mod:`~lqtjax.core.tv_passes`), the algebraic Riccati
+equations (:mod:`~lqtjax.core.are`), input validation and the one-call entry point
 (:mod:`~lqtjax.core.solve`).
 
 May import: jax and numpy only (and ``jax.experimental.pallas`` in :mod:`~lqtjax.core.fused`).
