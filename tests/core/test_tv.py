@@ -124,6 +124,26 @@ def test_gradients_match_central_differences():
         np.testing.assert_allclose(jnp.vdot(g_c, d), fd, rtol=1e-6)
 
 
+def test_defaults_and_no_recompile():
+    """Scalar weights, constant D, no x0, c or u_ref; new values of the same shapes reuse the
+    compiled solve."""
+    from lqtjax.core import tv
+
+    system, _, r, _, _ = random_tv(9)
+    simple = lqt.TVSystem(system.A, system.B, system.D[0])
+    sol = lqt.solve_tv(simple, lqt.Weights(1.0, 0.1), r[0])
+    x, u, J = tv_kkt(system.A, system.B, np.zeros((N, n)),
+                     np.broadcast_to(system.D[0], (N + 1, p, n)),
+                     np.broadcast_to(np.eye(p), (N, p, p)), np.broadcast_to(0.1 * np.eye(m),
+                                                                            (N, m, m)),
+                     np.zeros((p, p)), r[0], np.zeros(n), np.zeros((N, m)))
+    assert _rel(sol.x, x) < 1e-9 and _rel(sol.u, u) < 1e-9
+    np.testing.assert_allclose(sol.cost, J, rtol=1e-9)
+    before = tv._solve_tv._cache_size()
+    lqt.solve_tv(simple._replace(A=system.A * 0.9), lqt.Weights(2.0, 0.3), r[1])
+    assert tv._solve_tv._cache_size() == before
+
+
 def test_float32_stays_float32():
     system, W, r, x0, u_ref = random_tv(6)
     f32 = [np.asarray(a, np.float32) for a in (*system, *W, r, x0, u_ref)]
