@@ -158,22 +158,20 @@ def test_float32_stays_float32():
 
 def test_status_bits_under_jit_and_raise_eagerly():
     system, W, r, x0, _ = random_tv(7)
-    r_bad = r.copy()
-    r_bad[1, 5, 0] = np.nan
-    sol = jax.jit(lambda r: lqt.solve_tv(system, W, r, x0))(r_bad)
-    np.testing.assert_array_equal(sol.status, [0, lqt.core.solve.STATUS_REFERENCE_NONFINITE, 0])
-    c_bad = np.array(system.c)
-    c_bad[3, 1] = np.inf
-    sol = jax.jit(lambda c: lqt.solve_tv(system._replace(c=c), W, r, x0))(c_bad)
-    np.testing.assert_array_equal(sol.status, lqt.core.solve.STATUS_MODEL_NONFINITE)
-    x0_bad = x0.copy()
-    x0_bad[2, 0] = np.nan
-    sol = jax.jit(lambda x0: lqt.solve_tv(system, W, r, x0))(x0_bad)
-    np.testing.assert_array_equal(sol.status, [0, 0, lqt.core.solve.STATUS_X0_NONFINITE])
-    P_bad = np.array(W.P)
+    status = jax.jit(lambda r, c, x0, P: lqt.solve_tv(system._replace(c=c), W._replace(P=P),
+                                                      r, x0).status)
+    bits = lqt.core.solve
+    r_bad, c_bad, x0_bad, P_bad = r.copy(), np.array(system.c), x0.copy(), np.array(W.P)
+    r_bad[1, 5, 0], c_bad[3, 1], x0_bad[2, 0] = np.nan, np.inf, np.nan
     P_bad[4] = -P_bad[4]
-    sol = jax.jit(lambda P: lqt.solve_tv(system, W._replace(P=P), r, x0))(P_bad)
-    assert np.all(sol.status & lqt.core.solve.STATUS_WEIGHTS_INVALID)
+    good = (r, system.c, x0, W.P)
+    np.testing.assert_array_equal(status(*good), 0)
+    np.testing.assert_array_equal(status(r_bad, *good[1:]),
+                                  [0, bits.STATUS_REFERENCE_NONFINITE, 0])
+    np.testing.assert_array_equal(status(r, c_bad, x0, W.P), bits.STATUS_MODEL_NONFINITE)
+    np.testing.assert_array_equal(status(r, system.c, x0_bad, W.P),
+                                  [0, 0, bits.STATUS_X0_NONFINITE])
+    assert np.all(status(*good[:3], P_bad) & bits.STATUS_WEIGHTS_INVALID)  # (+ 4 if it overflows)
     with pytest.raises(ValueError, match="reference contains NaN"):
         lqt.solve_tv(system, W, r_bad, x0)
     with pytest.raises(ValueError, match="weights are invalid"):
