@@ -357,10 +357,15 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
                       peak_control=float(np.abs(arrays["u"]).max()),
                       trajectories=str(out / "trajectories.npz"),
                       preview=str(out / "preview.png"))
+    verdicts = None  # with limits: the per-path verdicts, as a one-piece run reports them
+    if complete and any(getattr(args, k) is not None for k in limits.LIMIT_OPTIONS):
+        verdicts = arrays if arrays is not None else lqt_batch.load_results(
+            out, ["feasible", "reason", "violation", "deviation", "iterations"])
     summary = {
         "source": inputs.source.get("path") or inputs.source["format"],
         "warnings": inputs.source.get("warnings", []) + meta.get("settle_warnings", []),
         **{k: inputs.source[k] for k in ("limits_from_model",) if k in inputs.source},
+        **(limits.summary(args, verdicts, inputs.path_ids) if verdicts is not None else {}),
         "references": int(flat.shape[0]), "samples": samples, "chunked": True,
         "chunk_size": plan.chunk_size, "chunks": plan.n_chunks, "complete": complete,
         "read_seconds": round(read_s, 3), "solve_and_write_seconds": round(solve_s, 3),
@@ -371,6 +376,9 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True,
                                                        joined=arrays is not None)
     print(json.dumps(summary, indent=2))
+    if verdicts is not None and not np.all(verdicts["feasible"]):
+        limits.report_not_feasible(verdicts, inputs.path_ids)
+        return limits.EXIT_NOT_FEASIBLE
     return 0
 
 

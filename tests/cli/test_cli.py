@@ -552,6 +552,24 @@ def test_hard_limits_from_the_command_line(tmp_path, capsys):
                                atol=1e-5)
 
 
+def test_chunked_run_with_limits_reports_paths_not_feasible(tmp_path, capsys):
+    """A chunked run with limits says which paths are not feasible and exits 3, as a one-piece
+    run does (test_hard_limits_from_the_command_line)."""
+    from lqtjax.files import formats
+
+    args = ["generate", "--input", str(formats.example_waypoints()), "--dt", "2e-2", "--q",
+            "1e4", "--no-progress", "--vmax", "0.6", "--amax", "2", "--chunk-size", "2",
+            "--out", str(tmp_path / "c")]
+    assert cli.main(args) == 3
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["chunked"] and summary["complete"]
+    assert summary["not_feasible"] and set(summary["not_feasible"].values()) == {
+        "deviation above the bound"}
+    assert summary["max_violation"] <= 1e-3
+    assert "paths not feasible" in captured.err
+
+
 def _polyline_distance(y, w):
     """max over the points y (K, p) of the distance to the polyline through w (W, p)."""
     a, d = w[:-1], np.diff(w, axis=0)
