@@ -3,6 +3,7 @@ OSQP iteration per path, batched (see the package docstring)."""
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -11,7 +12,7 @@ import numpy as np
 from jax import Array, lax
 from jax.typing import ArrayLike
 
-from lqtjax.constrained import anderson
+from lqtjax.constrained import anderson, axes
 from lqtjax.constrained.factor import _costates, _factor, _lq, _Rows, _rows, row_curvatures
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
@@ -24,6 +25,10 @@ from lqtjax.constrained.problem import (
     Settings,
     Terminal,
     WarmStart,
+    check_limits,
+    check_settings,
+    check_warm,
+    cold_start,
     verdict,
 )
 from lqtjax.core.system import LinearSystem
@@ -57,6 +62,7 @@ class _Iterate(NamedTuple):
     prim: Array
     dual: Array
     aa: anderson.Memory
+    scales: Array  # (2,) the primal and dual scales of the last check (see _check)
 
 
 def _admm_step(f, rows, alpha, ref, warm):
@@ -86,14 +92,16 @@ def _support(d, lo, hi):
     return jnp.sum(jnp.where(d > 0, hi * d, 0.0) + jnp.where(d < 0, lo * d, 0.0))
 
 
-def _check(f, rows, W, D, dt, s: Settings, r, old, new, x, u, zt, ztN):
+def _check(f, rows, W, D, dt, s: Settings, r, old, new, x, u, zt, ztN, share=None):
     """OSQP residuals and the primal infeasibility certificate after one step ``old -> new``.
 
-    Returns ``(prim, dual, status, balance)`` with status -1 (continue), SOLVED,
-    PRIMAL_INFEASIBLE or NON_FINITE, and ``balance`` OSQP's ρ update factor
-    ``sqrt((prim / its scale) / (dual / its scale))``. The dual residual is the reduced gradient
-    of the Lagrangian in u (one reverse scan of the costate, three columns: cost, multipliers,
-    multiplier step).
+    Returns ``(prim, dual, status, balance, scales)`` with status -1 (continue), SOLVED,
+    PRIMAL_INFEASIBLE or NON_FINITE, ``balance`` OSQP's ρ update factor
+    ``sqrt((prim / its scale) / (dual / its scale))`` and ``scales (2,)`` the primal and dual
+    scales. The dual residual is the reduced gradient of the Lagrangian in u (one reverse scan
+    of the costate, three columns: cost, multipliers, multiplier step). ``share`` maps the two
+    scales to those of the stopping test (an axis of a decoupled solve: the path's, the largest
+    over its axes); the ρ update keeps its own.
     """
     prim = jnp.maximum(_inf(zt - new.z), _inf((ztN - new.zN) * rows.relN))  # bound-relative
     e = r - x @ D.T
@@ -105,12 +113,13 @@ def _check(f, rows, W, D, dt, s: Settings, r, old, new, x, u, zt, ztN):
     gf, gy, gd = g[..., 0], g[..., 1], g[..., 2]
     dual = _inf(gf + gy)
     scale_p = jnp.maximum(jnp.maximum(_inf(zt), _inf(ztN)), jnp.maximum(_inf(new.z), _inf(new.zN)))
-    eps_p = s.eps_abs + s.eps_rel * scale_p
     # OSQP's eps_abs + eps_rel max(|Px|, |q|, |A'y|) in the reduced space, both parts relative
     # (an absolute part would need a unit of the cost gradient)
     Pu = dt * u @ W.P.T
     scale_d = jnp.maximum(jnp.maximum(_inf(Pu), _inf(gf - Pu)), _inf(gy))
-    eps_d = s.eps_dual * scale_d
+    test_p, test_d = (scale_p, scale_d) if share is None else share(scale_p, scale_d)
+    eps_p = s.eps_abs + s.eps_rel * test_p
+    eps_d = s.eps_dual * test_d
     # certificate: A_u' dy ~ 0 and (hi - c0)' dy+ + (lo - c0)' dy- < 0, c0 = z(u = 0)
     nd = jnp.maximum(_inf(dy), _inf(dyN))
     c0dy = jnp.sum(dy * zt) + jnp.sum(dyN * ztN) - jnp.sum(gd * u)
@@ -122,12 +131,15 @@ def _check(f, rows, W, D, dt, s: Settings, r, old, new, x, u, zt, ztN):
     tiny = jnp.finfo(prim.dtype).tiny
     balance = jnp.sqrt((prim / jnp.maximum(scale_p, tiny) + tiny)
                        / (dual / jnp.maximum(scale_d, tiny) + tiny))
-    return prim, dual, status.astype(jnp.int32), balance
+    return prim, dual, status.astype(jnp.int32), balance, jnp.stack([scale_p, scale_d])
 
 
-def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bounds):
+def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bounds,
+                axis_name=None):
     """ADMM for one reference ``r (N+1, p)`` and its bounds ``(lo (N, c), hi, loN (c_N,),
-    hiN)``; returns ``(_Iterate, violation)``."""
+    hiN)``; returns ``(_Iterate, violation)``. With ``axis_name`` (one axis of a decoupled
+    path, vmapped under that name) the stopping test is the path's: its scales the largest
+    over the path's axes (:func:`_peers`)."""
     rows = rows._replace(lo=bounds[0], hi=bounds[1], loN=bounds[2], hiN=bounds[3])
     ref = (-dt * r[:-1] @ (D.T @ W.Q).T, -D.T @ W.S @ r[-1], x0, tgtN)
 
@@ -144,7 +156,9 @@ def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bo
     def outer(c: _Iterate) -> _Iterate:
         w, aa = lax.fori_loop(0, s.check_every - 1, inner, (c.warm, c.aa))
         new, x, u, zt, ztN = _admm_step(f, rows, s.alpha, ref, w)
-        prim, dual, st, balance = _check(f, rows, W, D, dt, s, r, w, new, x, u, zt, ztN)
+        share = None if axis_name is None else partial(_peers, c, axis_name)
+        prim, dual, st, balance, sc = _check(f, rows, W, D, dt, s, r, w, new, x, u, zt, ztN,
+                                             share)
         it = c.it + s.check_every
         st = jnp.where((st < 0) & (it >= s.max_iter), MAX_ITER, st).astype(jnp.int32)
         # OSQP's adaptive ρ, snapped to the ladder: the nearest rung to ρ * balance
@@ -155,14 +169,15 @@ def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bo
         step = jnp.where(move, step, 0)
         rung = jnp.clip(new.rung + step, 0, f.rho.shape[0] - 1).astype(jnp.int32)
         aa = jax.tree.map(lambda a, b: jnp.where(rung != new.rung, a, b), anderson.reset(aa), aa)
-        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa)
+        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa, sc)
 
     N, n, m = r.shape[0] - 1, x0.shape[0], rows.Cu.shape[1]
     dtype = x0.dtype
     init = _Iterate(warm, jnp.zeros((N + 1, n), dtype), jnp.zeros((N, m), dtype),
                     jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
                     jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype),
-                    anderson.empty(max(s.anderson, 1), _pack(f, warm).shape[0], dtype))
+                    anderson.empty(max(s.anderson, 1), _pack(f, warm).shape[0], dtype),
+                    jnp.zeros((2,), dtype))
     if s.unrolled:
         def body(c, _):
             new = outer(c)
@@ -179,6 +194,14 @@ def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bo
     return out, viol
 
 
+def _peers(c: _Iterate, axis_name, scale_p, scale_d):
+    """The path's scales: the largest over the axes named ``axis_name``, each axis that has
+    stopped at its scales of its last check (a finished lane of a batched loop still runs)."""
+    own = jnp.where(c.status < 0, jnp.stack([scale_p, scale_d]), c.scales)
+    top = lax.pmax(jnp.where(jnp.isfinite(own), own, 0.0), axis_name)
+    return top[0], top[1]
+
+
 def _solution(out: _Iterate, viol, D, batch, scale) -> ConstrainedSolution:
     u = jnp.concatenate([out.u, out.u[:, -1:]], axis=1)
     sh = lambda a: a.reshape(batch + a.shape[1:])  # noqa: E731
@@ -189,18 +212,6 @@ def _solution(out: _Iterate, viol, D, batch, scale) -> ConstrainedSolution:
         feasible=sh(feasible), status=sh(out.status),
         warm=jax.tree.map(sh, out.warm), scale=sh(jnp.broadcast_to(scale, out.it.shape)),
         reason=sh(reason))
-
-
-def _cold(rows: _Rows, B: int, N: int, dtype, settings: Settings = DEFAULT_SETTINGS) -> WarmStart:
-    c, cN = rows.Cx.shape[0], rows.CN.shape[0]
-    z = jnp.zeros((B, N, c), dtype)
-    return WarmStart(z, z, jnp.zeros((B, cN), dtype), jnp.zeros((B, cN), dtype),
-                     jnp.full((B,), _middle(settings), jnp.int32))
-
-
-def _middle(settings: Settings) -> int:
-    """The ladder's rung of ``settings.rho`` (its middle)."""
-    return settings.rho_ladder // 2
 
 
 def _bounds(rows: _Rows):
@@ -234,6 +245,46 @@ def _core(system, W, rows, dt, r, x0, tgtN, warm, settings):
     return jax.vmap(run)(r, x0, tgtN, warm, _bounds(rows))
 
 
+@jax.jit(static_argnames=("settings", "shared"))
+def _core_axes(system, W, rows, dt, r, x0, tgtN, warm, settings, shared):
+    """:func:`_core` for a group of ``K`` axes (:mod:`lqtjax.constrained.axes`): matrices
+    ``(K, ...)`` (``shared``: all equal, one factorisation), per-lane arrays ``(K, B, ...)``.
+    Each axis runs its own ADMM (rung, iterations) under its path's stopping test; returns
+    ``(_Iterate, violation)`` with a leading ``(K, B)``."""
+    N = r.shape[2] - 1
+
+    def factor(system, W, rows):
+        rho, rhoN = _rhos(system, W, rows, dt, settings, N)
+        return _factor(system, W, rows, rho, rhoN, dt, N)
+
+    bounds, rows = _bounds(rows), rows._replace(lo=None, hi=None, loN=None, hiN=None)
+    if shared:
+        system, W, rows = jax.tree.map(lambda a: a[0], (system, W, rows))
+        f, ax = factor(system, W, rows), None
+    else:
+        f, ax = jax.vmap(factor)(system, W, rows), 0
+
+    def run(f, rows, W, D, r, x0, t, w, b):
+        return _path_solve(f, rows, W, D, dt, settings, r, x0, t, w, b, axis_name="axes")
+
+    lane = (0, 0, 0, 0, 0)
+    per_axis = jax.vmap(run, in_axes=(ax, ax, ax, ax, *lane), axis_name="axes")
+    per_path = jax.vmap(per_axis, in_axes=(None, None, None, None, *(1,) * 5), out_axes=1)
+    return per_path(f, rows, W, system.D, r, x0, tgtN, warm, bounds)
+
+
+def _solve_axes(pr, split: axes.Plan, warm: WarmStart, dt, settings):
+    """The decoupled solve: each group of axes through :func:`_core_axes`, then merged."""
+    results = []
+    for g in split.groups:
+        sys_g, W_g, rows_g, r, x0, tgtN, w = axes.split(g, pr.system, pr.W, pr.rows, pr.r,
+                                                        pr.x0, pr.tgtN, warm)
+        shared = axes.identical((sys_g, W_g, rows_g._replace(lo=None, hi=None, loN=None,
+                                                             hiN=None)))
+        results.append(_core_axes(sys_g, W_g, rows_g, dt, r, x0, tgtN, w, settings, shared))
+    return axes.merge(split, results)
+
+
 class _Prepared(NamedTuple):
     system: LinearSystem
     W: Weights
@@ -263,7 +314,7 @@ def _prepare(system, weights, reference, dt, limits, x0, terminal) -> _Prepared:
         raise ValueError(f"reference must have shape (..., N+1, {p}) with N >= 1 (D is "
                          f"{p}x{n}), got {reference.shape}")
     batch = reference.shape[:-2]
-    _check_limits(limits, n, m, reference.shape[-2] - 1, batch)
+    check_limits(limits, n, m, reference.shape[-2] - 1, batch)
     W = as_matrices(weights, p, m, dtype)
     B = int(np.prod(batch, dtype=int))
     r = reference.astype(dtype).reshape((B, *reference.shape[-2:]))
@@ -284,41 +335,11 @@ def _prepare(system, weights, reference, dt, limits, x0, terminal) -> _Prepared:
     return _Prepared(system, W, rows, r, x0, tgt, batch, dtype)
 
 
-def _check_limits(limits: Limits, n: int, m: int, N: int, batch: tuple) -> None:
-    Cx, Cu = np.asarray(limits.Cx), np.asarray(limits.Cu)
-    lo, hi = np.asarray(limits.lower), np.asarray(limits.upper)
-    c = Cx.shape[0] if Cx.ndim == 2 else -1
-    if Cx.shape != (c, n) or Cu.shape != (c, m) or lo.shape[-1:] != (c,) or \
-            hi.shape[-1:] != (c,):
-        raise ValueError(f"limits must have Cx (c, {n}), Cu (c, {m}), lower (c,), upper (c,) "
-                         f"(or (..., N or N+1, c) per step); got {Cx.shape}, {Cu.shape}, "
-                         f"{lo.shape}, {hi.shape}")
-    if c < 1:
-        raise ValueError("limits must have at least one row, got 0")
-    for name, b in (("lower", lo), ("upper", hi)):
-        if b.ndim == 1:
-            continue
-        try:
-            np.broadcast_shapes(b.shape[:-2], batch)
-            ok = b.shape[-2] in (N, N + 1) and np.broadcast_shapes(b.shape[:-2], batch) == batch
-        except ValueError:
-            ok = False
-        if not ok:
-            raise ValueError(f"limits.{name} per step must have shape (..., {N} or {N + 1}, "
-                             f"{c}) (N = {N} steps, batch {batch}), got {b.shape}")
-    lo, hi = np.broadcast_arrays(lo, hi)
-    bad = np.isnan(lo) | np.isnan(hi) | (lo > hi)
-    if np.any(bad):
-        at = np.argwhere(bad)[:5]  # (row,) or (..., step, row) indices
-        where = [int(i[0]) if len(i) == 1 else tuple(int(j) for j in i) for i in at]
-        raise ValueError(f"limits need lower <= upper (no NaN); at {where} (index {bad.shape}) "
-                         f"lower {lo[bad][:5].tolist()}, upper {hi[bad][:5].tolist()}")
-
-
 def solve_constrained(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: float,
                       limits: Limits, x0: ArrayLike | None = None, *,
                       terminal: Terminal | None = None, warm_start: WarmStart | None = None,
-                      settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
+                      settings: Settings = DEFAULT_SETTINGS,
+                      decouple: bool | str = "auto") -> ConstrainedSolution:
     """Discrete (ZOH) LQT under box limits, by ADMM on one shared Riccati factorisation.
 
     Args:
@@ -329,51 +350,42 @@ def solve_constrained(system: LinearSystem, weights: Weights, reference: ArrayLi
         limits: :class:`Limits` (see :func:`derivative_limits`).
         x0: ``(n,)`` or ``(..., n)`` initial states; default zeros.
         terminal: optional :class:`Terminal` rows at ``t_N`` (see :func:`arrival`).
-        warm_start: ``sol.warm`` of a previous solve of the same shapes.
+        warm_start: ``sol.warm`` of a previous solve of the same shapes (decoupled or not).
         settings: :class:`Settings`.
+        decouple: ``"auto"`` (default), ``True`` or ``False``. A problem that separates into
+            independent axes (:mod:`lqtjax.constrained.axes`: the blocks of
+            :func:`lqtjax.core.decouple.find_blocks`, a chain of integrators per axis with
+            diagonal weights, and every limit and terminal row within one block) is solved
+            as one ADMM per axis, the axes as extra lanes of the batch: each axis has its own
+            ρ rung and stopping test, the Riccati work drops from ``O((n_b K)^3)`` to
+            ``K O(n_b^3)`` a step. ``"auto"`` does so when the structure (plant, weights,
+            ``limits.Cx``/``Cu``, ``terminal.C``) is concrete and separates, and otherwise
+            solves coupled, unchanged (so also under ``jit`` with a traced plant or traced
+            rows); ``True`` raises a ``ValueError`` saying why a problem does not separate;
+            ``False`` always solves coupled. The result is that of the full problem either way
+            (both converge to the same QP optimum within the tolerances): ``status`` the worst
+            over the axes (``NON_FINITE`` > ``PRIMAL_INFEASIBLE`` > ``MAX_ITER`` > ``SOLVED``),
+            ``iterations``, the residuals and ``violation`` the largest; ``warm.rung`` is
+            ``(..., n_axes)`` (one rung per axis; a coupled solve takes their rounded mean).
 
     Returns:
         :class:`ConstrainedSolution`, batch shape that of ``reference``.
     """
     if not isinstance(settings, Settings):
         raise TypeError(f"settings must be a constrained.Settings, got {type(settings).__name__}")
+    axes.check_decouple(decouple)
     pr = _prepare(system, weights, reference, dt, limits, x0, terminal)
     B, N = pr.r.shape[0], pr.r.shape[1] - 1
-    _check_settings(settings)
-    warm = (_cold(pr.rows, B, N, pr.dtype, settings) if warm_start is None
-            else _warm(warm_start, pr, settings))
+    check_settings(settings)
+    split = axes.choose(pr.system, weights, limits, terminal, decouple)
+    lanes = 1 if split is None else split.n_blocks
+    warm = (cold_start(pr.rows, B, N, pr.dtype, settings, lanes) if warm_start is None
+            else check_warm(warm_start, B, N, pr.rows, pr.dtype, settings, lanes))
+    dt_ = jnp.asarray(dt, pr.dtype)
     with jax.default_matmul_precision("highest"):
-        out, viol = _core(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
-                          pr.tgtN, warm, settings)
+        if split is None:
+            out, viol = _core(pr.system, pr.W, pr.rows, dt_, pr.r, pr.x0, pr.tgtN, warm,
+                              settings)
+        else:
+            out, viol = _solve_axes(pr, split, warm, dt_, settings)
     return _solution(out, viol, pr.system.D, pr.batch, jnp.ones((), pr.dtype))
-
-
-def _check_settings(settings: Settings) -> None:
-    L, step = settings.rho_ladder, settings.rho_step
-    if isinstance(L, bool) or not isinstance(L, int) or L < 1 or L % 2 == 0:
-        raise ValueError(f"settings.rho_ladder must be a positive odd int, got {L!r}")
-    if not step > 1:
-        raise ValueError(f"settings.rho_step must be > 1, got {step!r}")
-    if not settings.rho > 0:
-        raise ValueError(f"settings.rho must be positive, got {settings.rho!r}")
-
-
-def _warm(warm: WarmStart, pr: _Prepared, settings: Settings) -> WarmStart:
-    if not isinstance(warm, WarmStart):
-        raise TypeError(f"warm_start must be a WarmStart (sol.warm), got {type(warm).__name__}")
-    B, N = pr.r.shape[0], pr.r.shape[1] - 1
-    c, cN = pr.rows.Cx.shape[0], pr.rows.CN.shape[0]
-    want = ((B, N, c), (B, N, c), (B, cN), (B, cN))
-    out = []
-    for name, a, shape in zip(WarmStart._fields[:4], warm[:4], want, strict=True):
-        a = jnp.asarray(a, pr.dtype)
-        if a.size != int(np.prod(shape)):
-            raise ValueError(f"warm_start.{name} must have {shape[1:]} per path for "
-                             f"{B} paths, got shape {a.shape}")
-        out.append(a.reshape(shape))
-    rung = (jnp.full((B,), _middle(settings), jnp.int32) if warm.rung is None else
-            jnp.clip(jnp.asarray(warm.rung, jnp.int32).reshape(-1), 0, settings.rho_ladder - 1))
-    if rung.shape != (B,):
-        raise ValueError(f"warm_start.rung must have one entry per path ({B}), got shape "
-                         f"{jnp.shape(warm.rung)}")
-    return WarmStart(*out, rung)

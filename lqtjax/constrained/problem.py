@@ -200,3 +200,90 @@ def verdict(status: ArrayLike, violation: ArrayLike, deviation: ArrayLike | None
 def status_messages(status: ArrayLike, names: dict[int, str] = STATUS_NAMES) -> list[str]:
     """Readable names (``names``: code -> name) of the distinct status codes in ``status``."""
     return [names[int(s)] for s in np.unique(np.asarray(status))]
+
+
+def check_limits(limits: Limits, n: int, m: int, N: int, batch: tuple) -> None:
+    Cx, Cu = np.asarray(limits.Cx), np.asarray(limits.Cu)
+    lo, hi = np.asarray(limits.lower), np.asarray(limits.upper)
+    c = Cx.shape[0] if Cx.ndim == 2 else -1
+    if Cx.shape != (c, n) or Cu.shape != (c, m) or lo.shape[-1:] != (c,) or \
+            hi.shape[-1:] != (c,):
+        raise ValueError(f"limits must have Cx (c, {n}), Cu (c, {m}), lower (c,), upper (c,) "
+                         f"(or (..., N or N+1, c) per step); got {Cx.shape}, {Cu.shape}, "
+                         f"{lo.shape}, {hi.shape}")
+    if c < 1:
+        raise ValueError("limits must have at least one row, got 0")
+    for name, b in (("lower", lo), ("upper", hi)):
+        if b.ndim == 1:
+            continue
+        try:
+            np.broadcast_shapes(b.shape[:-2], batch)
+            ok = b.shape[-2] in (N, N + 1) and np.broadcast_shapes(b.shape[:-2], batch) == batch
+        except ValueError:
+            ok = False
+        if not ok:
+            raise ValueError(f"limits.{name} per step must have shape (..., {N} or {N + 1}, "
+                             f"{c}) (N = {N} steps, batch {batch}), got {b.shape}")
+    lo, hi = np.broadcast_arrays(lo, hi)
+    bad = np.isnan(lo) | np.isnan(hi) | (lo > hi)
+    if np.any(bad):
+        at = np.argwhere(bad)[:5]  # (row,) or (..., step, row) indices
+        where = [int(i[0]) if len(i) == 1 else tuple(int(j) for j in i) for i in at]
+        raise ValueError(f"limits need lower <= upper (no NaN); at {where} (index {bad.shape}) "
+                         f"lower {lo[bad][:5].tolist()}, upper {hi[bad][:5].tolist()}")
+
+
+def check_settings(settings: Settings) -> None:
+    L, step = settings.rho_ladder, settings.rho_step
+    if isinstance(L, bool) or not isinstance(L, int) or L < 1 or L % 2 == 0:
+        raise ValueError(f"settings.rho_ladder must be a positive odd int, got {L!r}")
+    if not step > 1:
+        raise ValueError(f"settings.rho_step must be > 1, got {step!r}")
+    if not settings.rho > 0:
+        raise ValueError(f"settings.rho must be positive, got {settings.rho!r}")
+
+
+def cold_start(rows, B: int, N: int, dtype, settings: Settings = DEFAULT_SETTINGS,
+               lanes: int = 1) -> WarmStart:
+    """Zero splitting variables on the middle rung: ``rung (B,)``, or ``(B, lanes)`` per axis
+    of a decoupled solve (``lanes > 1``)."""
+    c, cN = rows.Cx.shape[0], rows.CN.shape[0]
+    z = jnp.zeros((B, N, c), dtype)
+    return WarmStart(z, z, jnp.zeros((B, cN), dtype), jnp.zeros((B, cN), dtype),
+                     jnp.full((B,) if lanes == 1 else (B, lanes), middle_rung(settings),
+                              jnp.int32))
+
+
+def middle_rung(settings: Settings) -> int:
+    """The ladder's rung of ``settings.rho`` (its middle)."""
+    return settings.rho_ladder // 2
+
+
+def check_warm(warm: WarmStart, B: int, N: int, rows, dtype, settings: Settings,
+               lanes: int = 1) -> WarmStart:
+    """``warm`` checked and reshaped per path; its rung ``(B,)`` for a coupled solve (the
+    rounded mean of a decoupled solve's rungs per axis), ``(B, lanes)`` for a decoupled one
+    (a coupled solve's rung on every axis)."""
+    if not isinstance(warm, WarmStart):
+        raise TypeError(f"warm_start must be a WarmStart (sol.warm), got {type(warm).__name__}")
+    c, cN = rows.Cx.shape[0], rows.CN.shape[0]
+    want = ((B, N, c), (B, N, c), (B, cN), (B, cN))
+    out = []
+    for name, a, shape in zip(WarmStart._fields[:4], warm[:4], want, strict=True):
+        a = jnp.asarray(a, dtype)
+        if a.size != int(np.prod(shape)):
+            raise ValueError(f"warm_start.{name} must have {shape[1:]} per path for "
+                             f"{B} paths, got shape {a.shape}")
+        out.append(a.reshape(shape))
+    rung = (jnp.full((B, 1), middle_rung(settings), jnp.int32) if warm.rung is None else
+            jnp.clip(jnp.asarray(warm.rung, jnp.int32), 0, settings.rho_ladder - 1))
+    per = rung.size // B if rung.size % B == 0 else 0
+    if per < 1 or (lanes > 1 and per not in (1, lanes)):
+        raise ValueError(f"warm_start.rung must have one entry per path ({B}) or per path and "
+                         f"axis ({B} x {lanes}), got shape {jnp.shape(warm.rung)}")
+    rung = rung.reshape(B, -1)
+    if lanes > 1:
+        return WarmStart(*out, jnp.broadcast_to(rung, (B, lanes)))
+    if rung.shape[1] > 1:
+        rung = jnp.round(jnp.mean(rung, axis=1, keepdims=True)).astype(jnp.int32)
+    return WarmStart(*out, rung[:, 0])

@@ -7,13 +7,14 @@ import jax.numpy as jnp
 from jax import Array, lax
 from jax.typing import ArrayLike
 
-from lqtjax.constrained.admm import _bounds, _cold, _one_dt, _prepare, _solution
+from lqtjax.constrained.admm import _bounds, _one_dt, _prepare, _solution
 from lqtjax.constrained.limits import arrival
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
     ConstrainedSolution,
     Limits,
     Settings,
+    cold_start,
     verdict,
 )
 from lqtjax.core.system import LinearSystem
@@ -60,7 +61,7 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     md = jnp.inf if max_deviation is None else max_deviation
     with jax.default_matmul_precision("highest"):
         out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
-                               pr.tgtN, _cold(pr.rows, B, N, pr.dtype, settings),
+                               pr.tgtN, cold_start(pr.rows, B, N, pr.dtype, settings),
                                jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
                                settings, steps, geometric)
     sol = _solution(out, viol, pr.system.D, pr.batch, s)
