@@ -33,6 +33,11 @@ Convergence (issue 19):
   and the dual residual (the reduced gradient in u, relative to its largest term), both
   ``1e-4``, which float32 reaches (its rounding is about ``1e-7`` of those scales).
 
+**Per axis.** A problem that separates into axes (a chain of integrators per axis, diagonal
+weights, each limit and terminal row on one axis) is solved as one ADMM per axis, the axes as
+extra lanes of the batch, under the path's stopping test (``solve_constrained(decouple=)``,
+:mod:`lqtjax.constrained.axes`).
+
 The loop is a ``lax.while_loop`` stopped on the residuals (checked every ``check_every``
 iterations), batched over references with ``vmap`` (each path keeps its own iteration count,
 rung and status), warm-startable from a previous ``(z, y, rung)``. The limit rows are scaled by

@@ -126,8 +126,10 @@ class WarmStart(NamedTuple):
     Attributes:
         z: ``(..., N, c)`` stage rows (scaled). y: ``(..., N, c)`` their multipliers (scaled).
         zN: ``(..., c_N)`` final rows. yN: ``(..., c_N)``.
-        rung: ``(...,)`` int, the rung of the ρ ladder each path was on (``None``: the
-            middle rung, ``Settings.rho``).
+        rung: ``(...,)`` int, the rung of the ρ ladder each path was on, or ``(..., n_axes)``
+            each axis of a path after a decoupled solve (``solve_constrained(decouple=)``;
+            a coupled solve takes their rounded mean, a decoupled one puts a path's rung on
+            each of its axes); ``None``: the middle rung, ``Settings.rho``.
     """
 
     z: Array
