@@ -121,9 +121,10 @@ def test_coupled_problems_are_not_decoupled(double2):
     assert "terminal row 0 touches 2 blocks" in axes.plan(system, W, limits.Cx, limits.Cu, bad.C)
     # "auto" solves coupled: the same compiled coupled solve, one rung per path
     sol = C.solve_constrained(system, W, ref, DT, _mixing(limits), x0, terminal=term,
-                              settings=TIGHT)
+                              settings=TIGHT, decouple="auto")
     assert sol.warm.rung.shape == () and int(sol.status) in (C.SOLVED, C.PRIMAL_INFEASIBLE)
-    auto = C.solve_constrained(system, W, ref, DT, limits, x0, terminal=term, settings=TIGHT)
+    auto = C.solve_constrained(system, W, ref, DT, limits, x0, terminal=term, settings=TIGHT,
+                               decouple="auto")
     assert auto.warm.rung.shape == (2,)  # separable: per axis
     with pytest.raises(ValueError, match="decouple must be 'auto', True or False"):
         C.solve_constrained(system, W, ref, DT, limits, x0, decouple="yes")
