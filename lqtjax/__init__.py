@@ -25,6 +25,7 @@ from lqtjax.core import (
 )
 from lqtjax.core.are import solve_continuous_are, solve_discrete_are
 from lqtjax.core.discretize import zoh
+from lqtjax.core.plan import Plan, plan_status, prepare, solve_plan
 from lqtjax.core.riccati import RiccatiSolution
 from lqtjax.core.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.core.system import LinearSystem, rest_state
@@ -110,6 +111,7 @@ __all__ = [
     "ConstrainedSolution",
     "Limits",
     "LinearSystem",
+    "Plan",
     "RiccatiSolution",
     "Solution",
     "Trajectory",
@@ -136,8 +138,10 @@ __all__ = [
     "paper",
     "parabolic_blend",
     "paths",
+    "plan_status",
     "plants",
     "plotting",
+    "prepare",
     "references",
     "rest_state",
     "servos",
@@ -145,6 +149,7 @@ __all__ = [
     "solve_constrained",
     "solve_continuous_are",
     "solve_discrete_are",
+    "solve_plan",
     "status_messages",
     "systems",
     "time_scale",

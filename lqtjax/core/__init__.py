@@ -6,9 +6,15 @@ run the recursions (sequential, blocked, parallel: :mod:`~lqtjax.core.strategies
 kernels: :mod:`~lqtjax.core.fused`), the backward Riccati pass (15)-(16)
 (:mod:`~lqtjax.core.riccati`), the adjoint (17)-(18) (:mod:`~lqtjax.core.adjoint`), the forward
 pass (19) (:mod:`~lqtjax.core.forward`), the algebraic Riccati equations
-(:mod:`~lqtjax.core.are`), input validation and the one-call entry point
-(:mod:`~lqtjax.core.solve`).
+(:mod:`~lqtjax.core.are`), input validation, the one-call entry point
+(:mod:`~lqtjax.core.solve`, its result in :mod:`~lqtjax.core.solution`) and the prepared plan
+that splits it into a reference-independent and a per-reference half
+(:mod:`~lqtjax.core.plan`).
 
 May import: jax and numpy only (and ``jax.experimental.pallas`` in :mod:`~lqtjax.core.fused`).
 It knows no plant kind, path, file format, plot or MuJoCo; everything else in lqtjax imports it.
 """
+
+from lqtjax.core.plan import Plan, plan_status, prepare, solve_plan
+
+__all__ = ["Plan", "plan_status", "prepare", "solve_plan"]

@@ -193,6 +193,11 @@ def _block_diagonal(part, rows, cols, shape, dtype):
     return out
 
 
+def block_problems(groups: tuple[Group, ...], system: LinearSystem, W: Weights):
+    """Each group's stacked subproblem: ``[(system_g, W_g), ...]``, arrays ``(K, ...)``."""
+    return [_block_problem(g, system, W)[:2] for g in groups]
+
+
 def solve_blocks(solve_one, groups: tuple[Group, ...], system: LinearSystem, W: Weights,
                  reference, x0):
     """Solve each group of blocks batched and assemble the full solution (traceable).
@@ -208,14 +213,30 @@ def solve_blocks(solve_one, groups: tuple[Group, ...], system: LinearSystem, W: 
         ``Solution`` of the full problem: ``x, u, y, h`` per reference, ``G, R``
         block-diagonal, ``cost`` summed over the blocks and ``status`` OR-ed over them.
     """
-    n, m = system.n_states, system.n_inputs
+    problems = block_problems(groups, system, W)
+
+    def solve_group(i, r_g, x0_g):
+        return jax.vmap(solve_one)(*problems[i], r_g, x0_g)
+
+    return solve_groups(solve_group, groups, system.n_states, system.n_inputs, reference, x0)
+
+
+def solve_groups(solve_group, groups: tuple[Group, ...], n: int, m: int, reference, x0):
+    """Assemble the full solution from each group's (:func:`solve_blocks`; traceable).
+
+    Args:
+        solve_group: ``(i, r_g (K, ..., N+1, p_b), x0_g (K, ..., n_b)) -> Solution`` of
+            group ``i``, batched over its ``K`` blocks.
+        groups: from :func:`group_blocks`; ``n``, ``m``: the full problem's sizes.
+        reference: ``(..., N+1, p)``; ``x0``: ``(..., n)`` or ``(n,)``.
+    """
     x0 = jnp.broadcast_to(x0, (*reference.shape[:-2], n))
     sols, ix = [], []
-    for g in groups:
-        sys_g, W_g, (si, ii, oi) = _block_problem(g, system, W)
+    for i, g in enumerate(groups):
+        si, ii, oi = (np.asarray(a) for a in g)
         r_g = jnp.moveaxis(reference[..., oi], -2, 0)  # (K, ..., N+1, p_b)
         x0_g = jnp.moveaxis(x0[..., si], -2, 0)  # (K, ..., n_b)
-        sols.append(jax.vmap(solve_one)(sys_g, W_g, r_g, x0_g))
+        sols.append(solve_group(i, r_g, x0_g))
         ix.append((si, ii, oi))
     si, ii, oi = zip(*ix, strict=True)
     first, dtype = sols[0], reference.dtype

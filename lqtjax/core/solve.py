@@ -17,103 +17,26 @@ from lqtjax.core.adjoint import adjoint_pass, terminal_adjoint, terminal_step
 from lqtjax.core.decouple import Group, find_blocks, group_blocks, solve_blocks
 from lqtjax.core.forward import forward_pass
 from lqtjax.core.linalg import mv
-from lqtjax.core.riccati import riccati_pass
-from lqtjax.core.schemes import SCHEMES
-from lqtjax.core.step_maps import broadcast_maps, step_maps
+from lqtjax.core.riccati import RiccatiSolution, riccati_pass
+from lqtjax.core.schemes import SCHEMES, Gains, Model
+from lqtjax.core.solution import (  # noqa: F401 (re-exported: lqtjax.core.solve's names)
+    OUTPUTS,
+    STATUS_ARE_UNCERTIFIED,
+    STATUS_MESSAGES,
+    STATUS_MODEL_NONFINITE,
+    STATUS_REFERENCE_NONFINITE,
+    STATUS_RESULT_NONFINITE,
+    STATUS_WEIGHTS_INVALID,
+    STATUS_X0_NONFINITE,
+    Solution,
+    check,
+    feedforward,
+    status_messages,
+)
+from lqtjax.core.step_maps import StepMaps, broadcast_maps, step_maps
 from lqtjax.core.strategies import STRATEGIES, Blocked, Parallel, Sequential
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights, as_matrices
-
-OUTPUTS = ("x", "u", "y", "h", "G", "R", "cost")
-
-# Bits of ``Solution.status`` (0: every check passed).
-STATUS_REFERENCE_NONFINITE = 1  # this reference holds NaN/inf
-STATUS_ARE_UNCERTIFIED = 2  # infinite horizon: the ARE solution does not stabilise the loop
-STATUS_RESULT_NONFINITE = 4  # the solve overflowed (too stiff for the dtype)
-STATUS_X0_NONFINITE = 8  # this reference's x0 holds NaN/inf
-STATUS_MODEL_NONFINITE = 16  # the system or the weights hold NaN/inf
-STATUS_WEIGHTS_INVALID = 32  # P not positive definite, or Q or S not positive semidefinite
-STATUS_MESSAGES = {
-    STATUS_REFERENCE_NONFINITE: "reference contains NaN or inf",
-    STATUS_X0_NONFINITE: "x0 contains NaN or inf",
-    STATUS_MODEL_NONFINITE: "the system or the weights contain NaN or inf",
-    STATUS_WEIGHTS_INVALID: (
-        "the weights are invalid: P must be symmetric positive definite, Q and S symmetric "
-        "positive semidefinite (lqtjax.core.validation.weight_diagnostics)"),
-    STATUS_ARE_UNCERTIFIED: (
-        "horizon='infinite': the algebraic Riccati solution failed its certificate (the closed "
-        "loop is not stable): the plant is not stabilisable or an unstable mode is not observed "
-        "through Q, or the problem is too ill-conditioned for the dtype; use horizon='finite', "
-        "weight the unobserved output, or solve in float64"),
-    STATUS_RESULT_NONFINITE: (
-        "the solve produced non-finite values: the weights or the plant are too stiff for this "
-        "dt or overflow the dtype; reduce dt, rescale the problem or solve in float64"),
-}
-
-
-class Solution(NamedTuple):
-    """The optimal tracking solution on the grid t_k = k dt, k = 0..N.
-
-    ``...`` is the batch shape of the reference. R and G do not depend on the reference and
-    carry no batch axes. A field not asked for in ``solve(..., outputs=...)`` is ``None``.
-
-    Attributes:
-        t: ``(N+1,)`` times [s].
-        x: ``(..., N+1, n)`` optimal trajectory (19).
-        u: ``(..., N+1, m)`` optimal control (13). Discrete: ``u[..., N, :]`` repeats
-            ``u[..., N-1, :]`` (the last held control; it does not enter the cost).
-        y: ``(..., N+1, p)`` output D x.
-        h: ``(..., N+1, n)`` adjoint (17)-(18).
-        G: ``(N+1, m, n)`` feedback gains (14). Discrete: ``G[N]`` repeats ``G[N-1]``.
-        R: ``(N+1, n, n)`` Riccati solution (15)-(16).
-        cost: ``(...)`` the index J of (12) (discrete: J_d), per reference.
-        status: ``(...)`` int32 per reference, 0 when every check passed, else an OR of the
-            ``STATUS_*`` bits of :mod:`lqtjax.solve` (:func:`check` explains them). Computed on
-            the device in the same compiled call, so it is there under ``jit`` too.
-    """
-
-    t: Array
-    x: Array | None
-    u: Array | None
-    y: Array | None
-    h: Array | None
-    G: Array | None
-    R: Array | None
-    cost: Array | None
-    status: Array | None = None
-
-
-def feedforward(sol: Solution) -> Array:
-    """The feedforward part of the control, ``u - G x``: ``(..., N+1, m)``.
-
-    With it the optimal control is the time-varying affine state feedback
-    ``u_k = G_k x_k + f_k``, which is how a controller applies the solution to a real plant.
-    """
-    return sol.u - jnp.einsum("kmn,...kn->...km", sol.G, sol.x)
-
-
-def status_messages(status) -> list[str]:
-    """The messages of the bits set in ``status`` (an int or an int array, OR-ed over it)."""
-    code = int(np.bitwise_or.reduce(np.asarray(status, np.int64).ravel(), initial=0))
-    return [msg for bit, msg in STATUS_MESSAGES.items() if code & bit]
-
-
-def check(sol: Solution) -> Solution:
-    """Raise ``ValueError`` if ``sol.status`` flags a failed check; return ``sol`` otherwise.
-
-    For use after a solve under the caller's ``jax.jit`` (where ``solve`` cannot raise)::
-
-        sol = lqt.check(jax.jit(my_fn)(...))
-
-    Raises:
-        ValueError: listing every failed check, and how many references are affected.
-    """
-    status = np.asarray(sol.status)
-    bad = int(np.count_nonzero(status))
-    if bad:
-        msgs = "; ".join(status_messages(status))
-        raise ValueError(f"lqtjax.solve: {bad} of {status.size} references failed: {msgs}")
-    return sol
 
 
 def _finite_rows(a: Array) -> Array:
@@ -135,14 +58,18 @@ def _solve(system, W, reference, x0, *, dt, method, horizon, strategy, outputs, 
     if blocks is None:
         return one(system, W, reference, x0)
     sol = solve_blocks(one, blocks, system, W, reference, x0)
-    # the plant and weight checks of the whole problem (a block is judged at its own size)
-    model_ok, model_bits = _model_status(system, W)
+    return block_status(sol, *model_status(system, W))
+
+
+def block_status(sol: Solution, model_ok, model_bits) -> Solution:
+    """A decoupled solution's status with the plant and weight checks of the whole problem
+    (``model_status``: a block is judged at its own size)."""
     keep = (STATUS_REFERENCE_NONFINITE | STATUS_X0_NONFINITE
             | jnp.where(model_ok, STATUS_ARE_UNCERTIFIED | STATUS_RESULT_NONFINITE, 0))
     return sol._replace(status=((sol.status & keep) | model_bits).astype(jnp.int32))
 
 
-def _model_status(system, W):
+def model_status(system, W):
     """``(model_ok, bits)``: whether the plant and weights are finite, and their status bits."""
     model_ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(a)) for a in (*system, *W)]))
     weights_ok = (V.weight_diagnostics(W.P, definite=True, xp=jnp).ok
@@ -153,27 +80,56 @@ def _model_status(system, W):
     return model_ok, bits
 
 
-def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
+class Core(NamedTuple):
+    """What a solve derives from (plant, weights, dt, N) before it sees a reference.
+
+    Attributes:
+        model: the scheme's ``Model`` (plant, weights, element).
+        ric: ``RiccatiSolution``, ``R (N+1, n, n)``.
+        maps: ``StepMaps``, ``K = N`` (finite horizon) or ``K = 1`` (infinite: constant).
+        gains: the scheme's ``Gains`` (``G (N+1, m, n)``, ...).
+        model_ok: ``()`` bool, the plant and the weights are finite.
+        model_bits: ``()`` int, their ``STATUS_*`` bits.
+    """
+
+    model: Model
+    ric: RiccatiSolution
+    maps: StepMaps
+    gains: Gains
+    model_ok: Array
+    model_bits: Array
+
+
+def prepare_core(system, W, n_steps: int, *, dt, method, horizon, strategy) -> Core:
+    """The reference-independent half of a solve (traceable): element, Riccati pass, step maps
+    and gains of ``system``, ``W`` (full matrices) on ``n_steps`` steps; ``strategy`` a name."""
+    scheme, strat = SCHEMES[method], choose(strategy)
+    model = scheme.prepare(system, W, dt)
+    ric = riccati_pass(scheme, model, strat, n_steps, horizon)  # once for the whole batch
+    maps = step_maps(model.element, ric.R[1:] if horizon == "finite" else ric.R[:1])
+    gains = scheme.gains(model, ric.R)
+    return Core(model, ric, maps, gains, *model_status(system, W))
+
+
+def solve_core(core: Core, reference, x0, *, dt, method, horizon, strategy, outputs):
+    """The per-reference half of a solve (traceable): adjoint and forward passes, control,
+    cost and status for ``reference (..., N+1, p)`` and ``x0 (n,)`` or ``(..., n)``."""
     batch_shape, n_steps = reference.shape[:-2], reference.shape[-2] - 1
-    n = system.n_states
+    model, ric, gains = core.model, core.ric, core.gains
+    system, n = model.system, model.system.n_states
     # batch-last inside the passes: (N+1, p, B); see lqtjax.core.linalg
     r = jnp.moveaxis(reference.reshape((-1, *reference.shape[-2:])), 0, -1)
     x0 = jnp.broadcast_to(x0, (*batch_shape, n)).reshape((-1, n)).T
     scheme, strat = SCHEMES[method], choose(strategy)
-    model = scheme.prepare(system, W, dt)
-    ric = riccati_pass(scheme, model, strat, n_steps, horizon)  # once for the whole batch
-    if horizon == "finite":
-        maps = step_maps(model.element, ric.R[1:])
-    else:
-        constant = step_maps(model.element, ric.R[:1])
-        maps = broadcast_maps(constant, n_steps)
+    maps = core.maps
+    if horizon != "finite":
+        maps = broadcast_maps(core.maps, n_steps)
         if getattr(strat, "constant_phi", False):  # a (1, n, n) Phi: read once, not N times
-            maps = maps._replace(Phi=constant.Phi)
+            maps = maps._replace(Phi=core.maps.Phi)
     h_prev = terminal_step(model, r) if horizon == "finite" else None
     h = adjoint_pass(strat, maps, r, terminal_adjoint(scheme, model, ric.R[0], r[-1], horizon),
                      h_prev)
     x = forward_pass(strat, maps, h, r, x0)
-    gains = scheme.gains(model, ric.R)
     want = set(outputs)
     u = scheme.control(gains, x, h, r) if want & {"u", "cost"} else None
     J = scheme.cost(model, gains, x, u, h, r) if "cost" in want else None
@@ -181,9 +137,8 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     def public(a):  # (N+1, k, B) -> (..., N+1, k)
         return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
 
-    model_ok, model_bits = _model_status(system, W)
     r_ok, x0_ok = _finite_rows(r), _finite_rows(x0[None])
-    in_ok = r_ok & x0_ok & model_ok
+    in_ok = r_ok & x0_ok & core.model_ok
     out_ok = _finite_rows(x) & _finite_rows(h) & jnp.all(jnp.isfinite(ric.R))
     if u is not None:
         out_ok &= _finite_rows(u)
@@ -191,7 +146,7 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
         out_ok &= jnp.isfinite(J)
     status = (jnp.where(r_ok, 0, STATUS_REFERENCE_NONFINITE)
               | jnp.where(x0_ok, 0, STATUS_X0_NONFINITE)
-              | model_bits
+              | core.model_bits
               | jnp.where(ric.ok | ~in_ok, 0, STATUS_ARE_UNCERTIFIED)
               | jnp.where(out_ok | ~in_ok, 0, STATUS_RESULT_NONFINITE)).astype(jnp.int32)
     pick = {
@@ -204,7 +159,24 @@ def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, ou
     return Solution(t=t, status=status.reshape(batch_shape), **fields)
 
 
-def _check_outputs(outputs) -> tuple[str, ...]:
+def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):
+    options = dict(dt=dt, method=method, horizon=horizon, strategy=strategy)
+    core = prepare_core(system, W, reference.shape[-2] - 1, **options)
+    return solve_core(core, reference, x0, outputs=outputs, **options)
+
+
+def check_options(method, horizon, dt, strategy, decouple, outputs=None):
+    """The options of ``solve`` (and ``lqt.prepare``): ``(dt as a float, canonical outputs)``."""
+    dt = V.check_options(method, horizon, dt)
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
+    outputs = None if outputs is None else check_outputs(outputs)
+    if not any(decouple is d for d in _DECOUPLE):
+        raise ValueError(f"decouple must be one of {_DECOUPLE}, got {decouple!r}")
+    return dt, outputs
+
+
+def check_outputs(outputs) -> tuple[str, ...]:
     if isinstance(outputs, str):
         outputs = (outputs,)
     outputs = tuple(outputs)
@@ -312,20 +284,47 @@ def _prepare(system, weights, reference, x0, dt, method, horizon, decouple):
     if not isinstance(reference, jax.Array | np.ndarray):
         reference = jnp.asarray(reference)
     dtype = V.result_dtype(*system, *weights, reference, x0)
-    host = _on_host((*system, *weights)) and not _staged()
-    xp = np if host else jnp
-    system_c = LinearSystem(*(xp.asarray(a, dtype) for a in system))
-    W = as_matrices(weights, system_c.n_outputs, system_c.n_inputs, dtype, xp)
+    host, system_c, W = _convert(system, weights, dtype)
     batch_shape, _ = V.check_reference(reference.shape, system_c.n_outputs, system_c.D.shape)
     if x0 is not None:
         if not isinstance(x0, jax.Array | np.ndarray):
             x0 = jnp.asarray(x0, dtype)
         V.check_x0(x0.shape, batch_shape, system_c.n_states)
+    prep = _checked(system, weights, system_c, W, host, dtype, dt, method, horizon, decouple)
+    return prep, reference, x0, host
+
+
+def prepare_model(system, weights, dtype, dt, method, horizon, decouple):
+    """The plant-and-weight part of ``_prepare`` (``lqt.prepare``: no reference yet).
+
+    ``dtype``: the solve's dtype, or ``None`` for the promoted dtype of system and weights.
+
+    Returns:
+        ``_Prepared``.
+    """
+    V.check_inputs(system, weights, None)
+    V.check_system(system)
+    dtype = V.result_dtype(*system, *weights, None, None) if dtype is None else dtype
+    host, system_c, W = _convert(system, weights, dtype)
+    return _checked(system, weights, system_c, W, host, dtype, dt, method, horizon, decouple)
+
+
+def _convert(system, weights, dtype):
+    """``(host, system, W)``: full matrices in ``dtype``, NumPy where they are concrete."""
+    host = _on_host((*system, *weights)) and not _staged()
+    xp = np if host else jnp
+    system_c = LinearSystem(*(xp.asarray(a, dtype) for a in system))
+    W = as_matrices(weights, system_c.n_outputs, system_c.n_inputs, dtype, xp)
+    return host, system_c, W
+
+
+def _checked(system, weights, system_c, W, host, dtype, dt, method, horizon, decouple):
+    """The value checks of the converted small matrices, the blocks, and the device copy."""
     V.check_values(system_c, W, None, None, dt, method, horizon)  # small matrices only
     blocks = _blocks(system, weights, dtype, decouple)
     if host:
         system_c, W = jax.device_put((system_c, W))
-    return _Prepared(system_c, W, blocks), reference, x0, host
+    return _Prepared(system_c, W, blocks)
 
 
 def _host_pattern(a, dtype):
@@ -440,12 +439,7 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
     ``solve`` is jit-compiled at its entry and works under ``jax.jit``, ``jax.vmap`` (over
     weights, systems or references) and ``jax.grad``/``jax.jvp``.
     """
-    dt = V.check_options(method, horizon, dt)
-    if strategy not in STRATEGIES:
-        raise ValueError(f"strategy must be one of {STRATEGIES}, got {strategy!r}")
-    outputs = _check_outputs(outputs)
-    if not any(decouple is d for d in _DECOUPLE):
-        raise ValueError(f"decouple must be one of {_DECOUPLE}, got {decouple!r}")
+    dt, outputs = check_options(method, horizon, dt, strategy, decouple, outputs)
     prep, reference, x0 = _prepared(system, weights, reference, x0, dt, method, horizon,
                                     decouple)
     # full float32 products on GPUs (no TF32); set around the call so that it keys the compile

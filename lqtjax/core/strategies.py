@@ -66,9 +66,14 @@ def riccati_step(element, R_next: Array) -> Array:
 
 
 class Sequential:
-    """``lax.scan`` over time: N dependent steps, O(N) work."""
+    """``lax.scan`` over time: N dependent steps, O(N) work.
+
+    ``unroll``: the unroll factor of the per-reference scans (``backward``, ``forward``);
+    ``experiments/bench_plan.py --unroll`` measures it.
+    """
 
     name = "sequential"
+    unroll = 1
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
         """``(N+1, n, n)`` R_k backward from ``R_final``."""
@@ -86,7 +91,7 @@ class Sequential:
             h = mm(P, h_next) + ck
             return h, h
 
-        _, h_head = jax.lax.scan(step, h_final, (Phi, c), reverse=True)
+        _, h_head = jax.lax.scan(step, h_final, (Phi, c), reverse=True, unroll=self.unroll)
         return jnp.concatenate([h_head, h_final[None]], axis=0)
 
     def forward(self, Phi: Array, d: Array, x0: Array) -> Array:
@@ -96,7 +101,7 @@ class Sequential:
             x_next = mm(P, x) + dk
             return x_next, x_next
 
-        _, x_tail = jax.lax.scan(step, x0, (Phi, d))
+        _, x_tail = jax.lax.scan(step, x0, (Phi, d), unroll=self.unroll)
         return jnp.concatenate([x0[None], x_tail], axis=0)
 
 
