@@ -17,7 +17,7 @@ Usage::
 
     python experiments/bench_plan.py [--out results/bench_plan.json] [--quick]
         [--repeats 20] [--unroll 1,2,4,8] [--methods continuous,discrete]
-        [--strategies sequential,blocked] [--batches 1,1024]
+        [--strategies sequential,blocked] [--batches 1,1024] [--breakdown]
 
 ``--quick``: N = 400, B = 1 and 16, 3 repeats (for testing).
 """
@@ -41,6 +41,9 @@ from bench_solve import DT, machine_info, problem  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
 from lqtjax.core import plan as plan_module  # noqa: E402
+from lqtjax.core.adjoint import adjoint_pass, terminal_adjoint, terminal_step  # noqa: E402
+from lqtjax.core.forward import forward_pass  # noqa: E402
+from lqtjax.core.schemes import SCHEMES  # noqa: E402
 from lqtjax.core.strategies import Sequential  # noqa: E402
 from lqtjax.files.atomic import save_json  # noqa: E402
 
@@ -111,6 +114,46 @@ def unroll_rows(case, factors, repeats):
     return out
 
 
+def breakdown(method, n_steps, repeats):
+    """Where the time of one ``solve_plan`` goes at B = 1 (sequential, finite horizon): each
+    part jitted on its own (arrays batch-last, as inside the solve), a scan of ``n_steps``
+    trivial steps (the loop's own overhead), and ``solve_plan`` at N = 10 (the fixed cost of a
+    call: checks, dispatch, the status read-back)."""
+    system, weights, ref, x0 = problem(1, 2, jnp.float32, n_steps)
+    plan = lqt.prepare(system, weights, DT, n_steps, method=method, strategy="sequential")
+    core, strat, scheme = plan.cores[0], Sequential(), SCHEMES[method]
+    r, x0b = jnp.moveaxis(ref, 0, -1), x0.T
+
+    def adjoint(core, r):
+        h_N = terminal_adjoint(scheme, core.model, core.ric.R[0], r[-1], "finite")
+        return adjoint_pass(strat, core.maps, r, h_N, terminal_step(core.model, r))
+
+    h = jax.jit(adjoint)(core, r)
+    x = jax.jit(lambda m, h, r, x0: forward_pass(strat, m, h, r, x0))(core.maps, h, r, x0b)
+    parts = {
+        "adjoint pass (17)": (jax.jit(adjoint), (core, r)),
+        "forward pass (19)": (jax.jit(lambda m, h, r, x0: forward_pass(strat, m, h, r, x0)),
+                              (core.maps, h, r, x0b)),
+        "control (13)": (jax.jit(scheme.control), (core.gains, x, h, r)),
+        "trivial scan": (jax.jit(lambda v: jax.lax.scan(lambda c, a: (c + a, c), v[0], v)[1]),
+                         (jnp.ones((n_steps, 4, 1), jnp.float32),)),
+    }
+    small = problem(1, 2, jnp.float32, 10)
+    plan10 = lqt.prepare(small[0], small[1], DT, 10, method=method, strategy="sequential")
+    out = {}
+    for name, (fn, args) in parts.items():
+        out[name] = timed(lambda fn=fn, args=args: fn(*args), repeats)[1:3]
+    out["solve_plan u"] = timed(lambda: lqt.solve_plan(plan, ref, x0, outputs=("u",)),
+                                repeats)[1:3]
+    out["solve_plan u, N = 10"] = timed(
+        lambda: lqt.solve_plan(plan10, small[2], small[3], outputs=("u",)), repeats)[1:3]
+    for name, (med, low) in out.items():
+        print(f"  breakdown {method:10s} {name:22s} {1e3 * med:8.3f} ms (min {1e3 * low:.3f})",
+              flush=True)
+    return {"method": method, "N": n_steps,
+            **{name: {"median_s": med, "min_s": low} for name, (med, low) in out.items()}}
+
+
 HEADER = (f"{'B':>5s} {'method':10s} {'strategy':10s} {'out':3s} {'solve ms':>9s} "
           f"{'prepare ms':>10s} {'plan ms':>9s} {'plan us/ref':>11s} {'c solve s':>9s} "
           f"{'c prep s':>8s} {'c plan s':>8s} {'bitwise':>7s}")
@@ -135,6 +178,8 @@ def main(argv=None):
     parser.add_argument("--strategies", default="sequential,blocked",
                         help="strategies of the B = 1 rows (B > 1: sequential only)")
     parser.add_argument("--batches", default=None, help="e.g. 1,1024 (default)")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also time the parts of one solve_plan at B = 1")
     args = parser.parse_args(argv)
     n_steps = 400 if args.quick else 4000
     batches = (1, 16) if args.quick else (1, 1024)
@@ -155,10 +200,12 @@ def main(argv=None):
                 print(format_row(case[0]), flush=True)
                 if factors and batch == 1 and strategy == "sequential":
                     unrolled += unroll_rows(case, factors, repeats)
+    parts = ([breakdown(m, n_steps, repeats) for m in args.methods.split(",")]
+             if args.breakdown else [])
     report = {"machine": machine_info(), "quick": args.quick,
               "problem": {"dt": DT, "N": n_steps, "dof": 2, "dtype": "float32",
                           "x0": "rest on r_0"},
-              "rows": rows, "unroll": unrolled}
+              "rows": rows, "unroll": unrolled, "breakdown": parts}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_json(out, report)
