@@ -25,6 +25,7 @@ from lqtjax.core import (
 )
 from lqtjax.core.are import solve_continuous_are, solve_discrete_are
 from lqtjax.core.discretize import zoh
+from lqtjax.core.plan import Plan, plan_status, prepare, solve_plan
 from lqtjax.core.riccati import RiccatiSolution
 from lqtjax.core.solve import Solution, check, feedforward, solve, status_messages
 from lqtjax.core.system import LinearSystem, rest_state
@@ -111,6 +112,7 @@ __all__ = [
     "ConstrainedSolution",
     "Limits",
     "LinearSystem",
+    "Plan",
     "RiccatiSolution",
     "Solution",
     "TVSolution",
@@ -139,8 +141,10 @@ __all__ = [
     "paper",
     "parabolic_blend",
     "paths",
+    "plan_status",
     "plants",
     "plotting",
+    "prepare",
     "references",
     "rest_state",
     "servos",
@@ -148,6 +152,7 @@ __all__ = [
     "solve_constrained",
     "solve_continuous_are",
     "solve_discrete_are",
+    "solve_plan",
     "solve_tv",
     "status_messages",
     "systems",
