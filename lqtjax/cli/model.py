@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["JointModel", "apply", "load", "range_warnings", "read_urdf"]
+__all__ = ["JointModel", "apply", "load", "mujoco_joints", "range_warnings", "read_urdf"]
 
 MOVABLE = ("revolute", "continuous", "prismatic")
 RANGE_TOLERANCE = 1e-6  # [rad or m]: references within this of a range end are inside it
@@ -97,6 +97,16 @@ def _mujoco_joints(spec: str) -> tuple[list[dict], str, object]:
     return out, kind, m
 
 
+def mujoco_joints(spec: str) -> JointModel:
+    """Every hinge and slide joint of ``spec`` (MJCF, URDF or built-in) in MuJoCo's order (that
+    of ``qpos`` for such arms), with the ranges MuJoCo compiled; no velocity limits."""
+    joints, kind, _ = _mujoco_joints(spec)
+    return JointModel(str(spec), "urdf" if str(spec).lower().endswith(".urdf") else kind,
+                      [j["name"] for j in joints], np.array([j["lower"] for j in joints], float),
+                      np.array([j["upper"] for j in joints], float),
+                      np.full(len(joints), np.nan), None)
+
+
 def load(spec: str, axes: list[str], reference: np.ndarray) -> JointModel:
     """The joints of ``spec`` mapped to ``axes`` (see the module docstring); ``reference``
     ``(..., N+1, p)`` is used only for an MJCF's degree hint."""
@@ -139,9 +149,11 @@ def load(spec: str, axes: list[str], reference: np.ndarray) -> JointModel:
 
 
 def range_warnings(model: JointModel, reference: np.ndarray, mask: np.ndarray,
-                   path_ids: list[str], unit: str = "rad") -> list[str]:
+                   path_ids: list[str], unit: str = "rad", label: str | None = None) -> list[str]:
     """One warning per joint whose references ``(B, N+1, p)`` (their own samples, ``mask``
-    ``(B, N+1)``) leave its range by more than :data:`RANGE_TOLERANCE`."""
+    ``(B, N+1)``) leave its range by more than :data:`RANGE_TOLERANCE`; ``label`` names the
+    model in the message (default ``--model <name>``)."""
+    label = label or f"--model {model.name}"
     out = []
     for i, joint in enumerate(model.joints):
         lo, hi = model.lower[i], model.upper[i]
@@ -153,7 +165,7 @@ def range_warnings(model: JointModel, reference: np.ndarray, mask: np.ndarray,
         if bad.size == 0:
             continue
         ids = [path_ids[b] for b in bad[:5]] + (["..."] if bad.size > 5 else [])
-        out.append(f"--model {model.name}: joint {joint!r} (axis {i}) has range [{lo:.6g}, "
+        out.append(f"{label}: joint {joint!r} (axis {i}) has range [{lo:.6g}, "
                    f"{hi:.6g}] {unit}; the references of {bad.size} path(s) leave it by up to "
                    f"{float(worst.max()):.4g} {unit} (paths {', '.join(ids)})")
     if model.degree_hint:

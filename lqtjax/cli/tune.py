@@ -49,6 +49,7 @@ import contextlib
 import csv
 import io
 import json
+import os
 import sys
 import tomllib
 from pathlib import Path
@@ -209,19 +210,32 @@ def load_references(cfg: dict, path: Path, kind: str, p: int, dt: float) -> np.n
 
 
 def angle_warnings(cfg: dict, path: Path, plant: dict, refs) -> list[str]:
-    """Warnings on the model's angle unit: an MJCF without ``<compiler angle="radian"/>`` whose
-    joint ranges (read in degrees, MuJoCo's default) the joint-space references leave by far
-    (:func:`lqtjax.mjx.load.degree_range_warning`)."""
+    """Warnings on the joint-space references against the model's joint ranges: an MJCF without
+    ``<compiler angle="radian"/>`` whose ranges (read in degrees, MuJoCo's default) they leave
+    by far (:func:`lqtjax.mjx.load.degree_range_warning`); otherwise every joint whose range
+    they leave at all (:func:`lqtjax.cli.model.range_warnings`)."""
     if plant["kind"] != "computed_torque" or _get(cfg, "plant", "space", "joint", str,
                                                    path) != "joint":
         return []
     from lqtjax.mjx import load
 
     unit = load.angle_unit(plant["model"])
-    if unit != "degree":
+    if unit == "degree":
+        warning = load.degree_range_warning(load.load_model(plant["model"], warn=False), unit,
+                                            refs)
+        return [] if warning is None else [warning]
+    # radians (or a URDF, a built-in): any joint whose references leave its range
+    from lqtjax.cli import model as joint_model
+
+    if not isinstance(plant["model"], str | os.PathLike):
         return []
-    warning = load.degree_range_warning(load.load_model(plant["model"], warn=False), unit, refs)
-    return [] if warning is None else [warning]
+    r = np.asarray(refs, float).reshape(-1, *np.shape(refs)[-2:])
+    jm = joint_model.mujoco_joints(str(plant["model"]))
+    if len(jm.joints) != r.shape[-1]:  # joints that are not the references' axes
+        return []
+    return joint_model.range_warnings(jm, r, np.ones(r.shape[:2], bool),
+                                      [str(b) for b in range(r.shape[0])],
+                                      label="[plant] model")
 
 
 def _trainable(cfg, path, init):

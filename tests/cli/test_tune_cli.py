@@ -168,3 +168,20 @@ def test_mjcf_ranges_in_degrees_are_warned_of(tmp_path, capsys, monkeypatch, com
     with pytest.raises(_Stop):
         command.run_tune(cfg_path, str(tmp_path / "out"))
     assert "lqtjax tune: warning: the MJCF has no <compiler" in capsys.readouterr().err
+
+
+def test_references_outside_a_radian_joint_range_are_warned_of(tmp_path):
+    """In radians (no degree hint), joint references that leave a joint's range at all are
+    warned of, naming the joint and the excess; inside the range, nothing."""
+    (tmp_path / "arm.xml").write_text(_MJCF.format(compiler='<compiler angle="radian"/>'))
+    cfg_path = tmp_path / "tune.toml"
+    cfg_path.write_text('[plant]\nkind = "computed_torque"\nmodel = "arm.xml"\nspace = "joint"\n'
+                        "[references]\nbatch = 2\nn_steps = 60\nlead = 10\nextent = 0.1\n")
+    cfg = command.read_config(cfg_path)
+    _, plant = command.build_problem(cfg, cfg_path)
+    refs = command.load_references(cfg, cfg_path, "computed_torque", 1, plant["dt"])
+    assert command.angle_warnings(cfg, cfg_path, plant, refs) == []
+    far = np.asarray(refs).copy()
+    far[1, 5, 0] = 3.5  # the hinge's range is [-3, 3] rad
+    (got,) = command.angle_warnings(cfg, cfg_path, plant, far)
+    assert "[plant] model" in got and "'hinge'" in got and "leave it by up to 0.5" in got
