@@ -23,7 +23,7 @@ import argparse
 import json
 import platform
 import statistics
-import time
+import sys
 from pathlib import Path
 
 import jax
@@ -31,6 +31,9 @@ import jax
 jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+
+sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
+from bench_solve import run_times  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
 from lqtjax import constrained as C  # noqa: E402
@@ -40,14 +43,7 @@ VMAX, AMAX, JMAX, DT, AXES = 0.8, 3.0, 20.0, 0.01, 6
 
 
 def _timed(fn, repeats):
-    t = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t
-    runs = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - t)
+    first, runs, out = run_times(fn, repeats)
     med = statistics.median(runs)
     return out, med, max(first - med, 0.0)
 

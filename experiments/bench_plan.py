@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -37,7 +36,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-from bench_solve import DT, machine_info, problem  # noqa: E402
+from bench_solve import DT, machine_info, problem, run_times  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
 from lqtjax.core import plan as plan_module  # noqa: E402
@@ -53,14 +52,7 @@ OUTPUTS = {"all": lqt.core.solution.OUTPUTS, "u": ("u",)}
 
 def timed(fn, repeats):
     """``(compile_s, median_s, min_s, out)``: first call less the median, median, min."""
-    start = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - start
-    runs = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = jax.block_until_ready(fn())
-        runs.append(time.perf_counter() - start)
+    first, runs, out = run_times(fn, repeats)
     med = statistics.median(runs)
     return max(first - med, 0.0), med, min(runs), out
 

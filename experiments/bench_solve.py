@@ -94,7 +94,9 @@ def timed(fn, repeats, watchdog_s=WATCHDOG_S):
         faulthandler.cancel_dump_traceback_later()
 
 
-def _timed(fn, repeats):
+def run_times(fn, repeats):
+    """``(first_s, runs_s, out)``: the first call of ``fn`` (it compiles), then ``repeats``
+    timed calls, each waited for; shared by the benchmarks of this folder."""
     start = time.perf_counter()
     out = jax.block_until_ready(fn())
     first = time.perf_counter() - start
@@ -104,6 +106,11 @@ def _timed(fn, repeats):
         start = time.perf_counter()
         out = jax.block_until_ready(fn())
         runs.append(time.perf_counter() - start)
+    return first, runs, out
+
+
+def _timed(fn, repeats):
+    first, runs, out = run_times(fn, repeats)
     return first, statistics.median(runs), out
 
 
