@@ -187,8 +187,7 @@ def _generate(args) -> int:
             **inputs.source, "warnings": inputs.source.get("warnings", []) + model_warnings,
             **({"limits_from_model": {"model": args.model, **from_model}} if from_model else {})})
     # with limits (given, or read from --model) the default method is the one they solve in
-    limited = any(getattr(args, k) is not None for k in limits.LIMIT_OPTIONS)
-    args.method = args.method or ("discrete" if limited else "continuous")
+    args.method = args.method or ("discrete" if limits.given(args) else "continuous")
     for warning in inputs.source.get("warnings", []):  # also in the summary and metadata.json
         print(f"lqtjax generate: warning: {warning}", file=sys.stderr)
     dt, p = inputs.dt, inputs.reference.shape[-1]
@@ -358,7 +357,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
                       trajectories=str(out / "trajectories.npz"),
                       preview=str(out / "preview.png"))
     verdicts = None  # with limits: the per-path verdicts, as a one-piece run reports them
-    if complete and any(getattr(args, k) is not None for k in limits.LIMIT_OPTIONS):
+    if complete and limits.given(args):
         verdicts = arrays if arrays is not None else lqt_batch.load_results(
             out, ["feasible", "reason", "violation", "deviation", "iterations"])
     summary = {

@@ -11,10 +11,15 @@ import numpy as np
 from lqtjax.cli.pipeline import DEVIATION_SHARE
 
 __all__ = ["DEVIATION_SHARE", "EXIT_NOT_FEASIBLE", "LIMIT_OPTIONS", "check_options",
-           "from_args", "report_not_feasible", "summary"]
+           "from_args", "given", "report_not_feasible", "summary"]
 
 LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
 EXIT_NOT_FEASIBLE = 3  # some paths are not feasible under the limits (files written, marked)
+
+
+def given(args) -> dict:
+    """The limit options ``args`` sets (``--vmax`` ...; given or read from ``--model``)."""
+    return {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
 
 
 def from_args(args, plant, p: int, m: int, dtype, dt: float | None = None):
@@ -23,8 +28,8 @@ def from_args(args, plant, p: int, m: int, dtype, dt: float | None = None):
     With ``--jmax`` and ``dt``, ``--vmax`` is tightened by ``jmax dt^2 / 8`` so that the
     velocity keeps its limit between the samples too (the ZOH trajectory; see
     :func:`lqtjax.constrained.derivative_limits`)."""
-    given = {k: getattr(args, k) for k in LIMIT_OPTIONS if getattr(args, k) is not None}
-    if not given:
+    options = given(args)
+    if not options:
         return None
     import jax.numpy as jnp
 
@@ -32,11 +37,11 @@ def from_args(args, plant, p: int, m: int, dtype, dt: float | None = None):
     from lqtjax.cli.pipeline import per_axis
 
     if args.method != "discrete" or args.horizon != "finite":
-        raise ValueError(f"--{next(iter(given))}: hard limits are solved for --method discrete "
+        raise ValueError(f"--{next(iter(options))}: hard limits are solved for --method discrete "
                          f"and --horizon finite, got --method {args.method} --horizon "
                          f"{args.horizon}")
     bounds = {k: per_axis(v, m if k == "umax" else p, f"--{k}", positive=True)
-              for k, v in given.items()}
+              for k, v in options.items()}
     system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in plant.system))
     between = {"dt": dt} if dt is not None and "jmax" in bounds and "vmax" in bounds else {}
     return lqt.constrained.derivative_limits(system, **bounds, **between)

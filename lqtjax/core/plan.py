@@ -84,18 +84,17 @@ class Plan:
     @property
     def R(self):
         """``(N+1, n, n)`` the Riccati solution (block-diagonal for a decoupled plan)."""
-        if self.blocks is None:
-            return self.cores[0].ric.R
-        return solve_plan(self, jnp.zeros((self.n_steps + 1, self.system.n_outputs)),
-                          outputs=("R",)).R
+        return self.cores[0].ric.R if self.blocks is None else self._assembled("R")
 
     @property
     def G(self):
         """``(N+1, m, n)`` the feedback gains (14)."""
-        if self.blocks is None:
-            return self.cores[0].gains.G
-        return solve_plan(self, jnp.zeros((self.n_steps + 1, self.system.n_outputs)),
-                          outputs=("G",)).G
+        return self.cores[0].gains.G if self.blocks is None else self._assembled("G")
+
+    def _assembled(self, name: str):
+        """A decoupled plan's full ``R`` or ``G``, put together by one :func:`solve_plan`."""
+        zeros = jnp.zeros((self.n_steps + 1, self.system.n_outputs))
+        return getattr(solve_plan(self, zeros, outputs=(name,)), name)
 
 
 def _options(plan: Plan) -> dict:
