@@ -17,8 +17,8 @@ here one kernel runs the whole recursion:
   needs power-of-2 tensors, ``pl.dot`` 16x16 tiles; only ``block`` must be a power of 2).
 
 The batch is padded with zeros to a multiple of the block (a copy, only when it is not one).
-The Riccati pass is shared by the batch and small: :class:`Fused` runs it as
-:class:`lqtjax.core.strategies.Sequential` does.
+The Riccati pass is shared by the batch: :class:`Fused` runs it by another strategy
+(``riccati=``, default :class:`lqtjax.core.strategies.Blocked`).
 
 **Off the GPU** (CPU, TPU) the kernels run in Pallas' interpret mode: exact, and slow (an XLA
 loop per grid program). It is there so that the kernels are tested on any machine; ``"auto"``
@@ -35,10 +35,25 @@ import jax.numpy as jnp
 from jax import Array
 from jax.experimental import pallas as pl
 
-from lqtjax.core.strategies import Sequential
+from lqtjax.core.strategies import Blocked, Parallel, Sequential
 
 DEFAULT_BLOCK = 256  # references per program (a power of 2); see experiments/check_pallas_gpu.py
-DEFAULT_CHUNK = 8  # time steps per loop iteration on a GPU (loaded together); 1 interpreted
+DEFAULT_CHUNK = 8  # the most time steps per loop iteration on a GPU (loaded together)
+# The kernel body is unrolled ``chunk x n^2`` times (each term a row FMA, and for a time-varying
+# Phi a scalar load): Triton's compile grows far faster than that product. H200, jax 0.11.2,
+# N = 4000, B = 1024 (experiments/fused_compile.py): n = 4, constant Phi, chunk 8 (128 terms)
+# compiles in 2.8 s; n = 12 chunk 1 (144) in 1.2 s (constant) / 1.7 s (varying); n = 12 chunk 8
+# (1152) did not compile in 100 s, which is what made the fused strategy compile for minutes.
+DEFAULT_RICCATI = "blocked"  # the strategy of Fused's Riccati pass (see Fused)
+_RICCATI = {"sequential": Sequential, "blocked": Blocked, "parallel": Parallel}
+UNROLL_BUDGET = 128  # chunk x n^2 (x 2 for a time-varying Phi) at most, by default
+
+
+def default_chunk(n: int, constant: bool) -> int:
+    """Time steps per loop iteration for state size ``n``: the most, up to ``DEFAULT_CHUNK``,
+    whose unrolled body stays within ``UNROLL_BUDGET`` terms (at least 1)."""
+    terms = n * n * (1 if constant else 2)
+    return max(1, min(DEFAULT_CHUNK, UNROLL_BUDGET // terms))
 
 
 def _compiler_params(num_warps):
@@ -120,7 +135,7 @@ def affine_scan(Phi: Array, v: Array, s: Array, *, reverse: bool, block: int = D
         block: references per program, a power of 2.
         num_warps: Triton warps per program (GPU only).
         chunk: time steps per loop iteration (their offsets are loaded together); default
-            ``DEFAULT_CHUNK`` compiled, 1 interpreted (where it only lengthens the trace).
+            :func:`default_chunk` compiled, 1 interpreted (where it only lengthens the trace).
         interpret: run in Pallas' interpret mode; default: off the GPU.
 
     Returns:
@@ -139,7 +154,8 @@ def affine_scan(Phi: Array, v: Array, s: Array, *, reverse: bool, block: int = D
         v = jnp.pad(v, ((0, 0), (0, 0), (0, padded - batch)))
         s = jnp.pad(s, ((0, 0), (0, padded - batch)))
     K = Phi.shape[0]
-    chunk = (1 if interpret else DEFAULT_CHUNK) if chunk is None else chunk
+    if chunk is None:
+        chunk = 1 if interpret else default_chunk(n, K == 1)
     if chunk < 1:
         raise ValueError(f"affine_scan: chunk must be a positive int, got {chunk}")
     kernel = functools.partial(_affine_kernel, n=n, n_steps=n_steps, reverse=reverse,
@@ -197,20 +213,30 @@ _scan.defvjp(_scan_fwd, _scan_bwd)
 
 
 class Fused:
-    """Pallas kernels for the per-reference passes; the Riccati pass as :class:`Sequential`.
+    """Pallas kernels for the per-reference passes; the shared Riccati pass by another strategy.
 
     Args:
         block: references per program (a power of 2).
         num_warps: Triton warps per program.
         chunk: time steps per loop iteration (default: see :func:`affine_scan`).
         interpret: force (True) or forbid (False) interpret mode; default: off the GPU.
+        riccati: the strategy of the Riccati pass, ``"blocked"`` (default
+            ``DEFAULT_RICCATI``), ``"sequential"`` or ``"parallel"``. The pass is shared by the
+            batch, but on a GPU a ``lax.scan`` of N = 4000 matrix steps is latency-bound
+            (about 0.4 s at 6 DOF on an H200, against 4-40 ms for the fused passes at
+            B = 1024: ``experiments/fused_compile.py``), so it is not the sequential one.
     """
 
     name = "fused"
     constant_phi = True  # backward/forward take Phi (1, n, n): loaded once per program
 
     def __init__(self, block: int = DEFAULT_BLOCK, num_warps: int | None = 4,
-                 chunk: int | None = None, interpret: bool | None = None):
+                 chunk: int | None = None, interpret: bool | None = None,
+                 riccati: str | None = None):
+        riccati = DEFAULT_RICCATI if riccati is None else riccati
+        if riccati not in _RICCATI:
+            raise ValueError(f"Fused: riccati must be one of {tuple(_RICCATI)}, got {riccati!r}")
+        self.riccati_strategy = riccati
         if block < 1 or block & (block - 1):
             raise ValueError(f"Fused: block must be a power of 2, got {block}")
         if chunk is not None and chunk < 1:
@@ -219,8 +245,8 @@ class Fused:
         self.interpret = interpret
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
-        """``(N+1, n, n)`` R_k, by ``lax.scan`` (shared by the batch: no kernel needed)."""
-        return Sequential().riccati(element, R_final, n_steps)
+        """``(N+1, n, n)`` R_k by the ``riccati`` strategy (shared by the batch: no kernel)."""
+        return _RICCATI[self.riccati_strategy]().riccati(element, R_final, n_steps)
 
     def _run(self, Phi, v, s, reverse):
         return _scan(Phi, v, s, reverse, self.block, self.num_warps, self.chunk, self.interpret)

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import lqtjax as lqt
-from lqtjax.core.fused import Fused, affine_scan
+from lqtjax.core.fused import DEFAULT_CHUNK, UNROLL_BUDGET, Fused, affine_scan, default_chunk
 from lqtjax.core.solve import choose
 from lqtjax.core.strategies import STRATEGIES, Sequential
 
@@ -99,6 +99,21 @@ def test_fused_is_registered_and_checks_its_arguments():
         affine_scan(jnp.zeros((3, 2, 2)), jnp.zeros((4, 2, 5)), jnp.zeros((2, 5)), reverse=True)
 
 
+def test_default_chunk_keeps_the_unrolled_kernel_small():
+    """Triton's compile explodes with the unrolled body (n = 12, chunk 8 did not compile in 100 s
+    on an H200): the default chunk keeps ``chunk n^2`` (twice that for a varying Phi) within the
+    budget, and is the largest such chunk up to DEFAULT_CHUNK."""
+    for n_ in range(1, 20):
+        for constant in (True, False):
+            c = default_chunk(n_, constant)
+            terms = n_ * n_ * (1 if constant else 2)
+            assert 1 <= c <= DEFAULT_CHUNK
+            assert c == 1 or c * terms <= UNROLL_BUDGET
+            assert c == DEFAULT_CHUNK or (c + 1) * terms > UNROLL_BUDGET
+    assert default_chunk(12, True) == default_chunk(12, False) == 1
+    assert default_chunk(2, False) == DEFAULT_CHUNK
+
+
 def plant():
     rng = np.random.default_rng(3)
     M = rng.standard_normal((3, 3))
@@ -137,7 +152,7 @@ def test_kernels_lower_to_triton_without_a_gpu(reverse):
     """The GPU path (interpret off) lowers through Pallas' Triton rules (power-of-2 blocks,
     scalar loads of Phi, the time loop) for a CUDA target: checked here without a GPU."""
     def f(P, c, s):
-        return affine_scan(P, c, s, reverse=reverse, block=4, interpret=False)  # chunk 8
+        return affine_scan(P, c, s, reverse=reverse, block=4, interpret=False)  # the default chunk
 
     for K in (N, 1):
         args = (jax.ShapeDtypeStruct((K, n, n), jnp.float32),
