@@ -25,6 +25,7 @@ from lqtjax.core import (
 )
 from lqtjax.core.are import solve_continuous_are, solve_discrete_are
 from lqtjax.core.discretize import zoh
+from lqtjax.core.ilqt import ILQTSettings, ILQTSolution, ilqt
 from lqtjax.core.plan import Plan, plan_status, prepare, solve_plan
 from lqtjax.core.riccati import RiccatiSolution
 from lqtjax.core.solve import Solution, check, feedforward, solve, status_messages
@@ -38,7 +39,7 @@ from lqtjax.paper.baseline import BlendInfeasibleError, BlendTrajectory, parabol
 from lqtjax.paths import references, waypoints
 from lqtjax.paths import trajectory as interpolate
 from lqtjax.paths.trajectory import Trajectory
-from lqtjax.plants import servos, systems
+from lqtjax.plants import nonlinear, servos, systems
 
 __version__ = "0.3.0.dev0"
 
@@ -110,6 +111,8 @@ __all__ = [
     "BlendInfeasibleError",
     "BlendTrajectory",
     "ConstrainedSolution",
+    "ILQTSettings",
+    "ILQTSolution",
     "Limits",
     "LinearSystem",
     "Plan",
@@ -130,6 +133,7 @@ __all__ = [
     "feedforward",
     "files",
     "formats",
+    "ilqt",
     "interpolate",
     "laws",
     "metrics",
@@ -138,6 +142,7 @@ __all__ = [
     "mjx_load",
     "mjx_models",
     "mjx_plants",
+    "nonlinear",
     "paper",
     "parabolic_blend",
     "paths",

@@ -112,24 +112,24 @@ class _Dims(NamedTuple):
     batch: tuple  # the broadcast batch shape
 
 
-def _fail(name, expected, shape, why=""):
+def shape_error(name, expected, shape, why=""):
     raise ValueError(f"{name} must have shape {expected}, got {tuple(shape)}{why}")
 
 
-def _lead(name, shape, tail, expected):
+def batch_axes(name, shape, tail, expected):
     """Check that ``shape`` ends in ``tail``; return its leading (batch) axes."""
     if len(shape) < len(tail) or tuple(shape[len(shape) - len(tail):]) != tail:
-        _fail(name, expected, shape)
+        shape_error(name, expected, shape)
     return tuple(shape[:len(shape) - len(tail)])
 
 
-def _check_weight(name, shape, size, steps):
+def check_weight_shape(name, shape, size, steps):
     """Q: ``()``, ``(p,)``, ``(p, p)`` or per step ``(s, p, p)`` for s in ``steps``."""
     ok = shape in ((), (size,), (size, size)) or (
         len(shape) == 3 and shape[0] in steps and shape[1:] == (size, size))
     if not ok:
         per = "".join(f" or ({s}, {size}, {size}) (per step)" for s in steps)
-        _fail(name, f"(), ({size},), ({size}, {size}){per}", shape)
+        shape_error(name, f"(), ({size},), ({size}, {size}){per}", shape)
 
 
 def check_tv(system: TVSystem, weights: Weights, reference, x0, u_ref) -> _Dims:
@@ -151,32 +151,32 @@ def check_tv(system: TVSystem, weights: Weights, reference, x0, u_ref) -> _Dims:
         V.check_dtype(name, a)
     sA, sB, sD = (np.shape(a) for a in system[:3])
     if len(sA) < 3 or sA[-1] != sA[-2] or sA[-1] == 0 or sA[-3] == 0:
-        _fail("system.A", "(..., N, n, n) with N, n >= 1", sA)
+        shape_error("system.A", "(..., N, n, n) with N, n >= 1", sA)
     N, n = sA[-3], sA[-1]
     if len(sB) < 3 or sB[-1] == 0:
-        _fail("system.B", f"(..., {N}, {n}, m) with m >= 1", sB)
+        shape_error("system.B", f"(..., {N}, {n}, m) with m >= 1", sB)
     m = sB[-1]
     batches = {"system.A": sA[:-3],
-               "system.B": _lead("system.B", sB, (N, n, m), f"(..., {N}, {n}, m)")}
+               "system.B": batch_axes("system.B", sB, (N, n, m), f"(..., {N}, {n}, m)")}
     if len(sD) < 2 or sD[-1] != n or sD[-2] == 0:
-        _fail("system.D", f"(p, {n}) or (..., {N + 1}, p, {n}) with p >= 1", sD)
+        shape_error("system.D", f"(p, {n}) or (..., {N + 1}, p, {n}) with p >= 1", sD)
     p = sD[-2]
     if len(sD) > 2:
-        batches["system.D"] = _lead("system.D", sD, (N + 1, p, n), f"({p}, {n}) or "
+        batches["system.D"] = batch_axes("system.D", sD, (N + 1, p, n), f"({p}, {n}) or "
                                     f"(..., {N + 1}, {p}, {n}) (one per sample k = 0..N)")
     if system.c is not None:
-        batches["system.c"] = _lead("system.c", np.shape(system.c), (N, n), f"(..., {N}, {n})")
-    batches["reference"] = _lead("reference", np.shape(reference), (N + 1, p),
+        batches["system.c"] = batch_axes("system.c", np.shape(system.c), (N, n), f"(..., {N}, {n})")
+    batches["reference"] = batch_axes("reference", np.shape(reference), (N + 1, p),
                                  f"(..., {N + 1}, {p}) (N+1 = {N + 1} samples of the {p} "
                                  f"outputs of D, as A has N = {N} steps)")
     if x0 is not None:
-        batches["x0"] = _lead("x0", np.shape(x0), (n,), f"(..., {n})")
+        batches["x0"] = batch_axes("x0", np.shape(x0), (n,), f"(..., {n})")
     if u_ref is not None:
-        batches["u_ref"] = _lead("u_ref", np.shape(u_ref), (N, m), f"(..., {N}, {m})")
-    _check_weight("weights.Q", np.shape(weights.Q), p, (N, N + 1))
-    _check_weight("weights.P", np.shape(weights.P), m, (N,))
+        batches["u_ref"] = batch_axes("u_ref", np.shape(u_ref), (N, m), f"(..., {N}, {m})")
+    check_weight_shape("weights.Q", np.shape(weights.Q), p, (N, N + 1))
+    check_weight_shape("weights.P", np.shape(weights.P), m, (N,))
     if weights.S is not None:
-        _check_weight("weights.S", np.shape(weights.S), p, ())
+        check_weight_shape("weights.S", np.shape(weights.S), p, ())
     try:
         batch = np.broadcast_shapes(*batches.values())
     except ValueError:
@@ -186,7 +186,7 @@ def check_tv(system: TVSystem, weights: Weights, reference, x0, u_ref) -> _Dims:
     return _Dims(N, n, m, p, tuple(batch))
 
 
-def _per_step(w, name, size, N, dtype):
+def per_step(w, name, size, N, dtype):
     """``(N, size, size)`` running weights and the ``(size, size)`` weight at k = N (Q_N)."""
     w = jnp.asarray(w, dtype)
     if w.ndim == 3:
@@ -259,8 +259,8 @@ def _solve_tv(system, weights, reference, x0, u_ref):
     inputs = {"A": A, "B": B, "c": c, "D": D, "r": reference, "x0": x0, "u_ref": u_ref}
     core = {**_CORE, "D": 3}
     batch = jnp.broadcast_shapes(*(a.shape[:a.ndim - core[k]] for k, a in inputs.items()))
-    Q, Q_N = _per_step(weights.Q, "Q", p, N, dtype)
-    P, _ = _per_step(weights.P, "P", m, N, dtype)
+    Q, Q_N = per_step(weights.Q, "Q", p, N, dtype)
+    P, _ = per_step(weights.P, "P", m, N, dtype)
     S_N = weight_matrix(weights.S, p, "S", dtype) + Q_N
     if not batch:
         return _one(A, B, c, D, reference, x0, u_ref, Q, P, S_N, None)

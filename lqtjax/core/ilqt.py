@@ -1,0 +1,371 @@
+"""``lqt.ilqt``: iterative LQT (Gauss-Newton) on a nonlinear step ``x_{k+1} = f(x_k, u_k)``.
+
+The problem, for k = 0..N-1 (the cost of :func:`lqtjax.solve_tv`, the dynamics any JAX function):
+
+    x_{k+1} = f(x_k, u_k),    y_k = D x_k  (or y_k = g(x_k), a user output function),
+    J(u) = 1/2 sum_{k<N} (e_k'Q_k e_k + v_k'P_k v_k) + 1/2 e_N'S_N e_N,
+    e_k = y_k - r_k,          v_k = u_k - u_ref_k.
+
+Each iteration (:mod:`lqtjax.core.ilqt_steps`): linearise f and g along the current rollout
+(``jax.jacfwd`` ``vmap``-ed over time), solve the time-varying LQT of the deviations (the passes
+of ``solve_tv``, with Levenberg-Marquardt ``mu I`` on the input Hessian), then an Armijo
+backtracking line search on the true cost along the closed-loop rollout
+``u_k = ubar_k + alpha k_k + K_k (x_k - xbar_k)``. It stops (``status``):
+
+- ``CONVERGED`` (0): the LQ step's expected decrease ``-grad J . du`` is at most ``rtol J`` (no
+  step taken), or an accepted step lowered J by at most ``rtol J``, or moved u by at most
+  ``step_tol (1 + max|u|)``;
+- ``MAX_ITER`` (1): ``max_iter`` accepted steps without converging;
+- ``LINE_SEARCH_FAILED`` (2): no step size down to ``backtrack^max_backtracks`` gave the Armijo
+  decrease (the result is the last accepted iterate);
+- ``NON_FINITE`` (3): the initial rollout's cost, a linearisation or an LQ step was NaN/inf, or
+  every trial of a line search was (the result is the last finite iterate, or the initial
+  rollout when that was not finite).
+
+``iterations`` counts accepted steps: a plant that is linear converges in 1 (the step is the LQ
+optimum; the next linearisation finds no decrease to make). The loop is a ``lax.while_loop``;
+paths of a batch are ``vmap``-ed, each with its own iteration count and status (the batch runs
+until its slowest path is done; a finished path's state is frozen).
+
+Gradients: ``u*`` is differentiated implicitly at the optimum (:mod:`lqtjax.core.ilqt_implicit`:
+conjugate gradients on the exact Hessian, preconditioned by the last LQ problem), not through
+the iterations; ``x``, ``y`` and ``cost`` follow from ``u*`` by a differentiable rollout. The
+gradient is that of a converged optimum: it means little on a path whose status is not 0.
+The parameters that ``f`` closes over get no gradient.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+from jax.typing import ArrayLike
+
+from lqtjax.core import ilqt_implicit as imp
+from lqtjax.core import ilqt_steps as st
+from lqtjax.core import tv
+from lqtjax.core import validation as V
+from lqtjax.core.weights import Weights, weight_matrix
+
+CONVERGED, MAX_ITER, LINE_SEARCH_FAILED, NON_FINITE = 0, 1, 2, 3
+STATUS_NAMES = {CONVERGED: "converged", MAX_ITER: "max_iter",
+                LINE_SEARCH_FAILED: "line search failed", NON_FINITE: "non-finite"}
+
+
+class ILQTSettings(NamedTuple):
+    """Settings of :func:`ilqt` (static: a new value compiles anew).
+
+    Attributes:
+        max_iter: most accepted steps per path.
+        rtol: relative cost decrease (and expected decrease) below which a path has converged;
+            ``None``: ``eps^(2/3)`` of the dtype (3.7e-11 in float64, 2.4e-5 in float32).
+        step_tol: relative step ``max|u_new - u| / (1 + max|u|)`` below which it has converged;
+            ``None``: as rtol.
+        mu: Levenberg-Marquardt regularisation added to the input Hessian ``P_k`` of each LQ
+            step (>= 0; 0 is Gauss-Newton).
+        armijo: sufficient-decrease constant c of ``J(alpha) <= J + c alpha grad J . du``.
+        backtrack: step-size factor of the line search (alpha = 1, backtrack, backtrack^2, ...).
+        max_backtracks: smallest step tried is ``backtrack^max_backtracks``.
+        cg_max_iter: conjugate-gradient steps of the implicit gradient (0: the Gauss-Newton
+            approximation, one LQ solve; :mod:`lqtjax.core.ilqt_implicit`).
+        cg_rtol: their relative residual; ``None``: ``eps^0.6`` (4e-10 in float64).
+    """
+
+    max_iter: int = 50
+    rtol: float | None = None
+    step_tol: float | None = None
+    mu: float = 0.0
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    max_backtracks: int = 20
+    cg_max_iter: int = 50
+    cg_rtol: float | None = None
+
+
+class ILQTSolution(NamedTuple):
+    """The result of :func:`ilqt`. ``...`` is the broadcast batch shape of the inputs.
+
+    Attributes:
+        x: ``(..., N+1, n)`` states, the rollout of ``u`` through the step function.
+        u: ``(..., N, m)`` controls.
+        y: ``(..., N+1, p)`` outputs.
+        K: ``(..., N, m, n)`` feedback gains of the last LQ step (around the last linearisation):
+            ``u_k + K_k (x_k - x[k])`` is the locally optimal feedback law.
+        cost: ``(...)`` the true cost J of ``(x, u)``.
+        iterations: ``(...)`` int32 accepted steps.
+        status: ``(...)`` int32: ``CONVERGED`` (0), ``MAX_ITER`` (1), ``LINE_SEARCH_FAILED``
+            (2), ``NON_FINITE`` (3) (module docstring; ``lqtjax.core.ilqt.STATUS_NAMES``).
+    """
+
+    x: Array
+    u: Array
+    y: Array
+    K: Array
+    cost: Array
+    iterations: Array
+    status: Array
+
+
+class _State(NamedTuple):
+    x: Array
+    u: Array
+    J: Array
+    K: Array
+    iterations: Array
+    status: Array
+    done: Array
+
+
+def _tolerances(settings: ILQTSettings, dtype):
+    eps = float(jnp.finfo(dtype).eps)
+    rtol = eps ** (2 / 3) if settings.rtol is None else settings.rtol
+    step_tol = rtol if settings.step_tol is None else settings.step_tol
+    cg_rtol = eps ** 0.6 if settings.cg_rtol is None else settings.cg_rtol
+    return rtol, step_tol, cg_rtol
+
+
+def _finite(*arrays):
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
+
+
+def _iteration(f, g, settings, prob: st.Problem, s: _State) -> _State:
+    """One linearisation, LQ step and line search (module docstring)."""
+    rtol, step_tol, _ = _tolerances(settings, s.J.dtype)
+    A, B, C = st.linearise(f, g, prob.D, s.x, s.u)
+    step = st.gn_step(g, prob, s.x, s.u, A, B, C, settings.mu)
+    lq_ok = _finite(A, B, C, step.K, step.k, step.du, step.slope)
+    small = -step.slope <= rtol * jnp.abs(s.J)
+    search = lq_ok & ~small
+
+    def run(_):
+        return st.line_search(f, g, prob, s.x, s.u, s.J, step, settings.armijo,
+                              settings.backtrack, settings.max_backtracks)
+
+    def skip(_):
+        return st.Trial(s.x, s.u, s.J, jnp.zeros_like(s.J), jnp.array(False), jnp.array(True))
+
+    t = jax.lax.cond(search, run, skip, None)
+    accepted = search & t.accepted
+    moved = jnp.max(jnp.abs(t.u - s.u)) <= step_tol * (1 + jnp.max(jnp.abs(s.u)))
+    converged = small | (accepted & ((s.J - t.J <= rtol * jnp.abs(s.J)) | moved))
+    status = jnp.select([~lq_ok, converged, search & ~t.accepted & t.any_finite,
+                         search & ~t.accepted], [NON_FINITE, CONVERGED, LINE_SEARCH_FAILED,
+                                                 NON_FINITE], s.status)
+    keep = lambda new, old: jnp.where(accepted, new, old)  # noqa: E731
+    return _State(x=keep(t.x, s.x), u=keep(t.u, s.u), J=keep(t.J, s.J), K=step.K,
+                  iterations=s.iterations + accepted.astype(jnp.int32),
+                  status=status.astype(jnp.int32), done=~lq_ok | converged | (search & ~accepted))
+
+
+def iterate(f, g, settings: ILQTSettings, prob: st.Problem, u_init: Array) -> _State:
+    """The iteration of one path from ``u_init (N, m)`` (a ``lax.while_loop``)."""
+    x = st.rollout(f, prob.x0, u_init)
+    J = st.cost(g, prob, x, u_init)
+    ok = _finite(x, J)
+    N, m, n = u_init.shape[0], u_init.shape[1], x.shape[1]
+    s = _State(x, u_init, J, jnp.zeros((N, m, n), J.dtype), jnp.zeros((), jnp.int32),
+               jnp.where(ok, MAX_ITER, NON_FINITE).astype(jnp.int32), ~ok)
+    return jax.lax.while_loop(lambda s: ~s.done & (s.iterations < settings.max_iter),
+                              lambda s: _iteration(f, g, settings, prob, s), s)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))
+def _optimum(f, g, settings, prob, u_init):
+    s = iterate(f, g, settings, prob, u_init)
+    return s.u, (s.K, s.iterations, s.status)
+
+
+def _optimum_fwd(f, g, settings, prob, u_init):
+    out = _optimum(f, g, settings, prob, u_init)
+    return out, (prob, out[0])
+
+
+def _optimum_bwd(f, g, settings, res, cotangents):
+    prob, u = res
+    u_bar = cotangents[0]
+    _, _, cg_rtol = _tolerances(settings, u.dtype)
+    with jax.default_matmul_precision("highest"):
+        v = imp.hessian_solve(f, g, prob, u, u_bar, settings.cg_max_iter, cg_rtol)
+        return imp.theta_cotangent(f, g, prob, u, v), jnp.zeros_like(u)
+
+
+_optimum.defvjp(_optimum_fwd, _optimum_bwd)
+
+
+def _one(f, g, settings, prob, u_init) -> ILQTSolution:
+    u, (K, iterations, status) = _optimum(f, g, settings, prob, u_init)
+    x = st.rollout(f, prob.x0, u)
+    return ILQTSolution(x=x, u=u, y=st.outputs(g, prob.D, x), K=jax.lax.stop_gradient(K),
+                        cost=st.cost(g, prob, x, u), iterations=iterations, status=status)
+
+
+def _shape_of(fn, *args):
+    """The ``jax.eval_shape`` of ``fn(*args)``: a shape tuple, or the type when not one array."""
+    out = jax.eval_shape(fn, *args)
+    return tuple(out.shape) if isinstance(out, jax.ShapeDtypeStruct) else type(out).__name__
+
+
+def check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype) -> tuple:
+    """Trace-time checks of :func:`ilqt`'s arguments; the broadcast batch shape.
+
+    Raises:
+        TypeError: ``step`` or ``output`` not callable where one is needed, ``weights`` not a
+            ``Weights``.
+        ValueError: a shape that does not fit, naming the argument and the expected and actual
+            shapes: among them ``step(x, u)`` not returning one array of x's shape ``(n,)``.
+    """
+    if not callable(step):
+        raise TypeError(f"step must be a function step(x, u) -> x_next, got {type(step).__name__}")
+    if not isinstance(weights, Weights):
+        raise TypeError(f"weights must be an lqtjax.Weights, got {type(weights).__name__}")
+    sx, su, sr = np.shape(x0), np.shape(u_init), np.shape(reference)
+    if len(sx) < 1 or sx[-1] == 0:
+        tv.shape_error("x0", "(..., n) with n >= 1", sx)
+    if len(su) < 2 or 0 in su[-2:]:
+        tv.shape_error("u_init", "(..., N, m) with N, m >= 1", su)
+    n, (N, m) = sx[-1], su[-2:]
+    x_s, u_s = jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((m,), dtype)
+    got = _shape_of(step, x_s, u_s)
+    if got != (n,):
+        raise ValueError(f"step(x, u) must return the next state, an array of shape ({n},) (x0 "
+                         f"has {n} states, u_init {m} inputs), got {got}")
+    if output is None:
+        p = n
+    elif callable(output):
+        p = sr[-1] if sr else 0
+        got = _shape_of(output, x_s)
+        if got != (p,):
+            raise ValueError(f"output(x) must return an array of shape ({p},) (the reference has "
+                             f"{p} outputs), got {got}")
+    else:
+        if np.ndim(output) != 2 or np.shape(output)[1] != n or np.shape(output)[0] == 0:
+            tv.shape_error("output", f"(p, {n}) (a linear output y = D x), or a function",
+                           np.shape(output))
+        p = np.shape(output)[0]
+    batches = {"reference": tv.batch_axes("reference", sr, (N + 1, p), f"(..., {N + 1}, {p}) (N+1 "
+                                     f"samples, as u_init has N = {N} steps, of {p} outputs)"),
+               "x0": sx[:-1], "u_init": su[:-2]}
+    if u_ref is not None:
+        batches["u_ref"] = tv.batch_axes("u_ref", np.shape(u_ref), (N, m), f"(..., {N}, {m})")
+    tv.check_weight_shape("weights.Q", np.shape(weights.Q), p, (N, N + 1))
+    tv.check_weight_shape("weights.P", np.shape(weights.P), m, (N,))
+    if weights.S is not None:
+        tv.check_weight_shape("weights.S", np.shape(weights.S), p, ())
+    try:
+        return tuple(np.broadcast_shapes(*batches.values()))
+    except ValueError:
+        got = ", ".join(f"{k} {v}" for k, v in batches.items())
+        raise ValueError(f"the leading batch axes of the inputs must broadcast together, got "
+                         f"{got}") from None
+
+
+def _check_settings(s: ILQTSettings) -> None:
+    if not isinstance(s, ILQTSettings):
+        raise TypeError(f"settings must be an lqtjax.ILQTSettings, got {type(s).__name__}")
+    bad = [(name, v, want) for name, v, want, ok in (
+        ("max_iter", s.max_iter, "an int >= 0", isinstance(s.max_iter, int) and s.max_iter >= 0),
+        ("mu", s.mu, ">= 0", s.mu >= 0), ("armijo", s.armijo, "in (0, 0.5)", 0 < s.armijo < 0.5),
+        ("backtrack", s.backtrack, "in (0, 1)", 0 < s.backtrack < 1),
+        ("max_backtracks", s.max_backtracks, "an int >= 0",
+         isinstance(s.max_backtracks, int) and s.max_backtracks >= 0),
+        ("cg_max_iter", s.cg_max_iter, "an int >= 0",
+         isinstance(s.cg_max_iter, int) and s.cg_max_iter >= 0)) if not ok]
+    if bad:
+        raise ValueError("; ".join(f"settings.{n} must be {w}, got {v!r}" for n, v, w in bad))
+
+
+def _batched(a, batch, core):
+    """``(a (B, *core) or a, in_axis)``: ``a`` broadcast to ``batch`` and flattened, or ``a``
+    itself (axis ``None``) when it has no batch axes."""
+    if a.ndim == core:
+        return a, None
+    a = jnp.broadcast_to(a, (*batch, *a.shape[a.ndim - core:]))
+    return a.reshape((-1, *a.shape[len(batch):])), 0
+
+
+@functools.partial(jax.jit, static_argnames=("step", "output_fn", "settings"))
+def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D):
+    dtype = x0.dtype
+
+    def f(x, u):
+        return jnp.asarray(step(x, u), dtype)
+
+    g = None if output_fn is None else (lambda x: jnp.asarray(output_fn(x), dtype))
+    (N, m), p = u_init.shape[-2:], reference.shape[-1]
+    Q, Q_N = tv.per_step(weights.Q, "Q", p, N, dtype)
+    P, _ = tv.per_step(weights.P, "P", m, N, dtype)
+    S_N = weight_matrix(weights.S, p, "S", dtype) + Q_N
+    arrays = {"r": (reference, 2), "u_ref": (u_ref, 2), "x0": (x0, 1), "u_init": (u_init, 2)}
+    batch = jnp.broadcast_shapes(*(a.shape[:a.ndim - c] for a, c in arrays.values()))
+    if not batch:
+        return _one(f, g, settings, st.Problem(Q, P, S_N, reference, u_ref, x0, D), u_init)
+    flat = {k: _batched(a, batch, c) for k, (a, c) in arrays.items()}
+    prob = st.Problem(Q, P, S_N, flat["r"][0], flat["u_ref"][0], flat["x0"][0], D)
+    axes = st.Problem(None, None, None, flat["r"][1], flat["u_ref"][1], flat["x0"][1], None)
+    sol = jax.vmap(functools.partial(_one, f, g, settings), in_axes=(axes, flat["u_init"][1]))(
+        prob, flat["u_init"][0])
+    return jax.tree.map(lambda a: a.reshape((*batch, *a.shape[1:])), sol)
+
+
+def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: ArrayLike, *,
+         output=None, u_ref: ArrayLike | None = None,
+         settings: ILQTSettings | None = None) -> ILQTSolution:
+    """Iterative LQT (Gauss-Newton with line search) of a nonlinear plant (module docstring).
+
+    Minimises ``J = 1/2 sum_{k<N} (e_k'Q_k e_k + (u_k - u_ref_k)'P_k (u_k - u_ref_k))
+    + 1/2 e_N'S_N e_N``, ``e_k = y_k - r_k``, subject to ``x_{k+1} = step(x_k, u_k)``.
+
+    Args:
+        step: ``step(x (n,), u (m,)) -> x_next (n,)``, any JAX-traceable function (an
+            integrator of the plant's dynamics, ``mjx.step`` wrapped as a function of the state).
+            Static: the compiled solve is reused for the same function object.
+        weights: ``lqt.Weights(Q, P, S)`` as in :func:`lqtjax.solve_tv` (Q a scalar, ``(p,)``,
+            ``(p, p)``, ``(N, p, p)`` or ``(N+1, p, p)``; P a scalar, ``(m,)``, ``(m, m)`` or
+            ``(N, m, m)``, positive definite; S a scalar, ``(p,)``, ``(p, p)`` or ``None``).
+            No batch axes (``jax.vmap`` over ``ilqt`` for weights per path).
+        reference: ``(..., N+1, p)`` r_0..r_N.
+        x0: ``(..., n)`` initial state.
+        u_init: ``(..., N, m)`` initial controls (a warm start, e.g. a linear LQT's plan).
+        output: ``None`` (y = x), a ``(p, n)`` matrix D (y = D x) or a function
+            ``g(x (n,)) -> y (p,)`` (static, as ``step``).
+        u_ref: ``(..., N, m)`` control reference, default zeros.
+        settings: :class:`ILQTSettings` (``None``: the defaults).
+
+    Leading batch axes (``...``) of reference, x0, u_init and u_ref broadcast together; each
+    path iterates on its own (``vmap``).
+
+    Returns:
+        :class:`ILQTSolution`, in the promoted dtype of the arrays (float32 stays float32). It
+        never raises on a path's failure: read ``status`` (0 converged).
+
+    Raises:
+        TypeError / ValueError: at trace time, on bad types, shapes or settings, naming the
+            argument (:func:`check_ilqt`).
+
+    Compiled at its entry (``jax.jit``; a new shape, dtype, ``step``, ``output`` or settings
+    compiles anew); works under ``jax.jit``/``jax.vmap``; ``jax.grad`` of the results with
+    respect to weights, reference, x0 and u_ref is the implicit gradient at the optimum.
+    """
+    settings = ILQTSettings() if settings is None else settings
+    _check_settings(settings)
+    D = None if output is None or callable(output) else output
+    names = ("weights.Q", "weights.P", "weights.S", "reference", "x0", "u_init", "u_ref",
+             "output")
+    dtype = V.result_dtype(*weights, reference, x0, u_init, u_ref, D, names=names)
+    batch = check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype)
+    del batch
+    x0, u_init, reference = (jnp.asarray(a, dtype) for a in (x0, u_init, reference))
+    n, (N, m) = x0.shape[-1], u_init.shape[-2:]
+    u_ref = jnp.zeros((N, m), dtype) if u_ref is None else jnp.asarray(u_ref, dtype)
+    if output is None:
+        D = jnp.eye(n, dtype=dtype)
+    elif D is not None:
+        D = jnp.asarray(D, dtype)
+    W = Weights(*(None if w is None else jnp.asarray(w, dtype) for w in weights))
+    with jax.default_matmul_precision("highest"):  # as lqt.solve: no TF32 on GPUs
+        return _ilqt(step, output if callable(output) else None, settings, W, reference, x0,
+                     u_init, u_ref, D)

@@ -1,0 +1,205 @@
+"""``lqt.ilqt`` (lqtjax/core/ilqt.py): Gauss-Newton iterative LQT on a step function.
+
+Against ``lqt.solve_tv`` and ``lqt.solve(method="discrete")`` for a linear step (one
+iteration), against a direct quasi-Newton minimisation of the rolled-out cost (SciPy's BFGS on
+the stacked u, with JAX's gradient; the rollout and cost written here) for a pendulum and a
+2-link arm, batched paths against one-by-one solves, the implicit gradient against central
+differences of converged solves, float32, bad input and non-finite statuses.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.optimize
+
+import lqtjax as lqt
+from lqtjax.core import ilqt as I
+
+DT, N = 0.05, 30
+PEND = lqt.nonlinear.pendulum(DT)  # module-level: the compiled solve is keyed on the function
+ARM = lqt.nonlinear.two_link_arm(DT)
+TIGHT = lqt.ILQTSettings(rtol=1e-14)
+
+
+def _rel(a, b):
+    return np.abs(np.asarray(a) - b).max() / np.abs(b).max()
+
+
+def pendulum_problem(amplitude=2.0):
+    t = np.linspace(0, 1, N + 1)
+    r = np.stack([amplitude * np.sin(np.pi * t), amplitude * np.pi * np.cos(np.pi * t)], -1)
+    return lqt.Weights(Q=np.diag([10.0, 0.1]), P=0.01, S=np.diag([100.0, 1.0])), r, np.zeros(2)
+
+
+def arm_problem():
+    t = np.linspace(0, 1, N + 1)[:, None]
+    q = np.array([-np.pi / 2, 0.0]) + t * np.array([1.8, 1.2])
+    r = np.concatenate([q, np.broadcast_to([1.8, 1.2], q.shape)], -1)
+    return (lqt.Weights(Q=np.diag([100.0, 100.0, 0.1, 0.1]), P=0.01,
+                        S=np.diag([1000.0, 1000.0, 1.0, 1.0])), r, r[0].copy())
+
+
+def test_linear_step_converges_in_one_iteration():
+    """x_next = Ad x + Bd u, y = D x: one step reaches solve_tv's optimum (with u_ref) and
+    lqt.solve(method="discrete")'s (dt Q, dt P: its J_d = dt/2 sum (e'Qe + u'Pu) + e_N'S e_N/2)."""
+    rng = np.random.default_rng(0)
+    n, m, p = 3, 2, 2
+    A, B = 0.5 * rng.standard_normal((n, n)), rng.standard_normal((n, m))
+    D = rng.standard_normal((p, n))
+    Ad, Bd = (np.asarray(a) for a in lqt.zoh(A, B, DT))
+    Q, P, S = np.diag([5.0, 2.0]), np.diag([0.1, 0.3]), np.diag([3.0, 1.0])
+    r = np.cumsum(0.3 * rng.standard_normal((2, N + 1, p)), axis=1)
+    x0 = rng.standard_normal((2, n))
+    u_ref = np.stack([np.zeros((N, m)), rng.standard_normal((N, m))])
+    W = lqt.Weights(DT * Q, DT * P, S)
+    sol = lqt.ilqt(lambda x, u: Ad @ x + Bd @ u, W, r, x0, np.zeros((N, m)), output=D,
+                   u_ref=u_ref)
+    np.testing.assert_array_equal(sol.status, I.CONVERGED)
+    np.testing.assert_array_equal(sol.iterations, 1)
+    tv = lqt.solve_tv(lqt.TVSystem(np.broadcast_to(Ad, (N, n, n)), np.broadcast_to(Bd, (N, n, m)),
+                                   D), W, r, x0, u_ref=u_ref)
+    assert _rel(sol.u, np.asarray(tv.u)) < 1e-10 and _rel(sol.x, np.asarray(tv.x)) < 1e-10
+    np.testing.assert_allclose(sol.cost, tv.cost, rtol=1e-12)
+    assert _rel(sol.K, np.asarray(tv.K)) < 1e-10  # the LQ gains of the (linear) plant
+    ref = lqt.solve(lqt.LinearSystem(A, B, D), lqt.Weights(Q, P, S), r[0], DT, x0[0],
+                    method="discrete", horizon="finite")
+    assert _rel(sol.u[0], np.asarray(ref.u[:N])) < 1e-10  # ref.u's row N repeats u_{N-1}
+    np.testing.assert_allclose(sol.cost[0], ref.cost, rtol=1e-10)
+
+
+def rolled_out_cost(step, W, r, x0, m):
+    """J(u) of the stacked u (N m,): rollout and cost written independently of lqtjax."""
+    Q, S = jnp.asarray(W.Q), jnp.asarray(W.S)
+
+    def J(u_flat):
+        u = u_flat.reshape(N, m)
+        _, xs = jax.lax.scan(lambda x, u_k: (step(x, u_k), x), jnp.asarray(x0),
+                             jnp.concatenate([u, u[-1:]]))  # xs: x_0..x_N
+        e = xs - r
+        return 0.5 * (jnp.sum((e[:N] @ Q) * e[:N]) + W.P * jnp.sum(u ** 2) + e[N] @ S @ e[N])
+
+    return jax.jit(jax.value_and_grad(J))
+
+
+@pytest.mark.parametrize("plant", ["pendulum", "arm"])
+def test_matches_direct_minimisation(plant):
+    step, (W, r, x0), m = ((PEND, pendulum_problem(), 1) if plant == "pendulum"
+                           else (ARM, arm_problem(), 2))
+    sol = lqt.ilqt(step, W, r, x0, np.zeros((N, m)))
+    assert sol.status == I.CONVERGED and sol.iterations > 1
+    vg = rolled_out_cost(step, W, r, x0, m)
+    res = scipy.optimize.minimize(lambda u: [np.asarray(a) for a in vg(u)], np.zeros(N * m),
+                                  jac=True, method="BFGS", options=dict(gtol=1e-9, maxiter=4000))
+    np.testing.assert_allclose(sol.cost, res.fun, rtol=1e-9)
+    assert _rel(sol.u, res.x.reshape(N, m)) < 1e-4
+    # first-order optimality: the gradient is small beside its size at u = 0
+    assert np.abs(vg(np.asarray(sol.u).ravel())[1]).max() < 1e-5 * np.abs(vg(0 * res.x)[1]).max()
+    np.testing.assert_allclose(sol.x[1:], jax.vmap(step)(sol.x[:-1], sol.u), rtol=1e-13,
+                               atol=1e-13)  # x is the rollout of u
+
+
+def test_batched_paths_equal_one_by_one():
+    W, r, x0 = pendulum_problem()
+    refs = np.stack([r, pendulum_problem(0.5)[1], pendulum_problem(3.0)[1]])
+    batch = lqt.ilqt(PEND, W, refs, x0, np.zeros((N, 1)))
+    np.testing.assert_array_equal(batch.status, I.CONVERGED)
+    assert len(set(np.asarray(batch.iterations).tolist())) > 1  # each path its own count
+    for b in range(3):
+        one = lqt.ilqt(PEND, W, refs[b], x0, np.zeros((N, 1)))
+        assert batch.iterations[b] == one.iterations
+        for name in ("x", "u", "K", "cost"):
+            np.testing.assert_allclose(getattr(batch, name)[b], getattr(one, name), rtol=1e-9,
+                                       atol=1e-12, err_msg=name)
+    # a NaN in one path's reference: that path is NON_FINITE, the others as before
+    refs[1, 7, 0] = np.nan
+    bad = lqt.ilqt(PEND, W, refs, x0, np.zeros((N, 1)))
+    np.testing.assert_array_equal(bad.status, [I.CONVERGED, I.NON_FINITE, I.CONVERGED])
+    assert bad.iterations[1] == 0
+    np.testing.assert_array_equal(bad.u[2], batch.u[2])
+
+
+def test_gradients_match_central_differences():
+    """d/dtheta of a functional of u* and x* (not the cost: its gradient needs no du*/dtheta)."""
+    W, r, x0 = pendulum_problem()
+    rng = np.random.default_rng(1)
+    cu, cx = rng.standard_normal((N, 1)), rng.standard_normal((N + 1, 2))
+
+    def L(q_scale, r, x0, settings=TIGHT):
+        sol = lqt.ilqt(PEND, W._replace(Q=q_scale * W.Q), r, x0, jnp.zeros((N, 1)),
+                       settings=settings)
+        return jnp.vdot(cu, sol.u) + jnp.vdot(cx, sol.x)
+
+    g_q, g_r, g_x0 = jax.grad(L, argnums=(0, 1, 2))(1.0, r, x0)
+    eps = 1e-5
+    fd = (L(1 + eps, r, x0) - L(1 - eps, r, x0)) / (2 * eps)
+    np.testing.assert_allclose(g_q, fd, rtol=1e-6)
+    d = rng.standard_normal(r.shape)
+    fd = (L(1.0, r + eps * d, x0) - L(1.0, r - eps * d, x0)) / (2 * eps)
+    np.testing.assert_allclose(jnp.vdot(g_r, d), fd, rtol=1e-6)
+    d0 = rng.standard_normal(2)
+    fd = (L(1.0, r, x0 + eps * d0) - L(1.0, r, x0 - eps * d0)) / (2 * eps)
+    np.testing.assert_allclose(jnp.vdot(g_x0, d0), fd, rtol=1e-6)
+    # the Gauss-Newton approximation (cg_max_iter=0: one LQ solve) is first order, not exact
+    g_gn = jax.grad(L)(1.0, r, x0, TIGHT._replace(cg_max_iter=0))
+    assert abs(g_gn - g_q) > 1e3 * abs(g_q) * 1e-6
+
+
+def test_float32_stays_float32():
+    W, r, x0 = pendulum_problem()
+    W32 = lqt.Weights(*(np.asarray(w, np.float32) for w in W))
+    sol = lqt.ilqt(PEND, W32, r.astype(np.float32), x0.astype(np.float32),
+                   np.zeros((N, 1), np.float32))
+    assert all(a.dtype == jnp.float32 for a in (sol.x, sol.u, sol.y, sol.K, sol.cost))
+    assert sol.status == I.CONVERGED
+    sol64 = lqt.ilqt(PEND, W, r, x0, np.zeros((N, 1)))
+    np.testing.assert_allclose(sol.cost, sol64.cost, rtol=1e-4)
+    assert _rel(sol.u, np.asarray(sol64.u)) < 1e-2
+
+
+def test_non_finite_dynamics_are_a_status():
+    """NaN from the step (values or Jacobian) is NON_FINITE, never a converged NaN result."""
+    W, r, x0 = lqt.Weights(1.0, 0.1), np.ones((5, 2)), np.zeros(2)
+    nan_step = lambda x, u: x + u * jnp.nan  # noqa: E731
+    sol = lqt.ilqt(nan_step, W, r, x0, np.zeros((4, 2)))
+    assert sol.status == I.NON_FINITE and sol.iterations == 0
+    kink = lambda x, u: x + u + jnp.sqrt(jnp.abs(x))  # noqa: E731  (d/dx = inf at x = 0)
+    sol = lqt.ilqt(kink, W, r, x0, np.zeros((4, 2)))
+    assert sol.status == I.NON_FINITE and sol.iterations == 0
+
+
+@pytest.mark.parametrize("case, match", [
+    ("step_shape", r"step\(x, u\) must return .* shape \(2,\).* got \(3,\)"),
+    ("step_tuple", r"step\(x, u\) must return .* got tuple"),
+    ("u_init", r"u_init must have shape \(\.\.\., N, m\).* got \(30,\)"),
+    ("reference", r"reference must have shape \(\.\.\., 31, 2\).* got \(30, 2\)"),
+    ("output", r"output\(x\) must return an array of shape \(2,\).* got \(1,\)"),
+    ("D", r"output must have shape \(p, 2\).* got \(2, 3\)"),
+    ("P", r"weights.P must have shape"),
+    ("settings", r"settings.backtrack must be in \(0, 1\), got 1.5"),
+    ("batch", r"batch axes .* must broadcast"),
+])
+def test_bad_input_raises(case, match):
+    W, r, x0 = pendulum_problem()
+    args = dict(step=PEND, weights=W, reference=r, x0=x0, u_init=np.zeros((N, 1)))
+    kw = {}
+    if case == "step_shape":
+        args["step"] = lambda x, u: jnp.concatenate([x, u])
+    elif case == "step_tuple":
+        args["step"] = lambda x, u: (x, u)
+    elif case == "u_init":
+        args["u_init"] = np.zeros(N)
+    elif case == "reference":
+        args["reference"] = r[:N]
+    elif case == "output":
+        kw["output"] = lambda x: x[:1]
+    elif case == "D":
+        kw["output"] = np.zeros((2, 3))
+    elif case == "P":
+        args["weights"] = W._replace(P=np.zeros((N + 1, 1, 1)))
+    elif case == "settings":
+        kw["settings"] = lqt.ILQTSettings(backtrack=1.5)
+    elif case == "batch":
+        args["reference"], args["x0"] = np.stack([r] * 3), np.zeros((2, 2))
+    with pytest.raises(ValueError, match=match):
+        lqt.ilqt(*args.values(), **kw)
