@@ -62,7 +62,7 @@ class ILQTSettings(NamedTuple):
     Attributes:
         max_iter: most accepted steps per path.
         rtol: relative cost decrease (and expected decrease) below which a path has converged;
-            ``None``: ``eps^(2/3)`` of the dtype (3.7e-11 in float64, 2.4e-5 in float32).
+            ``None``: ``100 eps`` of the dtype (2.2e-14 in float64, 1.2e-5 in float32).
         step_tol: relative step ``max|u_new - u| / (1 + max|u|)`` below which it has converged;
             ``None``: as rtol.
         mu: Levenberg-Marquardt regularisation added to the input Hessian ``P_k`` of each LQ
@@ -122,7 +122,7 @@ class _State(NamedTuple):
 
 def _tolerances(settings: ILQTSettings, dtype):
     eps = float(jnp.finfo(dtype).eps)
-    rtol = eps ** (2 / 3) if settings.rtol is None else settings.rtol
+    rtol = 100 * eps if settings.rtol is None else settings.rtol
     step_tol = rtol if settings.step_tol is None else settings.step_tol
     cg_rtol = eps ** 0.6 if settings.cg_rtol is None else settings.cg_rtol
     return rtol, step_tol, cg_rtol

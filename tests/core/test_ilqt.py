@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize
+from exact import zoh_np
 
 import lqtjax as lqt
 from lqtjax.core import ilqt as I
@@ -19,7 +20,6 @@ from lqtjax.core import ilqt as I
 DT, N = 0.05, 30
 PEND = lqt.nonlinear.pendulum(DT)  # module-level: the compiled solve is keyed on the function
 ARM = lqt.nonlinear.two_link_arm(DT)
-TIGHT = lqt.ILQTSettings(rtol=1e-14)
 
 
 def _rel(a, b):
@@ -47,7 +47,7 @@ def test_linear_step_converges_in_one_iteration():
     n, m, p = 3, 2, 2
     A, B = 0.5 * rng.standard_normal((n, n)), rng.standard_normal((n, m))
     D = rng.standard_normal((p, n))
-    Ad, Bd = (np.asarray(a) for a in lqt.zoh(A, B, DT))
+    Ad, Bd = zoh_np(A, B, DT)
     Q, P, S = np.diag([5.0, 2.0]), np.diag([0.1, 0.3]), np.diag([3.0, 1.0])
     r = np.cumsum(0.3 * rng.standard_normal((2, N + 1, p)), axis=1)
     x0 = rng.standard_normal((2, n))
@@ -82,7 +82,7 @@ def rolled_out_cost(step, W, r, x0, m):
     return jax.jit(jax.value_and_grad(J))
 
 
-@pytest.mark.parametrize("plant", ["pendulum", "arm"])
+@pytest.mark.parametrize("plant", ["pendulum", pytest.param("arm", marks=pytest.mark.long)])
 def test_matches_direct_minimisation(plant):
     step, (W, r, x0), m = ((PEND, pendulum_problem(), 1) if plant == "pendulum"
                            else (ARM, arm_problem(), 2))
@@ -107,6 +107,9 @@ def test_batched_paths_equal_one_by_one():
     assert len(set(np.asarray(batch.iterations).tolist())) > 1  # each path its own count
     for b in range(3):
         one = lqt.ilqt(PEND, W, refs[b], x0, np.zeros((N, 1)))
+        if b == 0:
+            compiled = I._ilqt._cache_size()
+        assert I._ilqt._cache_size() == compiled  # new values, same shapes: no recompile
         assert batch.iterations[b] == one.iterations
         for name in ("x", "u", "K", "cost"):
             np.testing.assert_allclose(getattr(batch, name)[b], getattr(one, name), rtol=1e-9,
@@ -119,15 +122,25 @@ def test_batched_paths_equal_one_by_one():
     np.testing.assert_array_equal(bad.u[2], batch.u[2])
 
 
+@pytest.mark.long
+def test_under_user_jit_and_vmap():
+    W, r, x0 = pendulum_problem()
+    refs = np.stack([r, pendulum_problem(0.5)[1], pendulum_problem(3.0)[1]])
+    batch = lqt.ilqt(PEND, W, refs, x0, np.zeros((N, 1)))
+    mapped = jax.jit(jax.vmap(lambda r: lqt.ilqt(PEND, W, r, x0, jnp.zeros((N, 1)))))(refs)
+    np.testing.assert_array_equal(mapped.iterations, batch.iterations)
+    np.testing.assert_array_equal(mapped.status, batch.status)
+    np.testing.assert_allclose(mapped.u, batch.u, rtol=1e-9, atol=1e-12)
+
+
 def test_gradients_match_central_differences():
     """d/dtheta of a functional of u* and x* (not the cost: its gradient needs no du*/dtheta)."""
     W, r, x0 = pendulum_problem()
     rng = np.random.default_rng(1)
     cu, cx = rng.standard_normal((N, 1)), rng.standard_normal((N + 1, 2))
 
-    def L(q_scale, r, x0, settings=TIGHT):
-        sol = lqt.ilqt(PEND, W._replace(Q=q_scale * W.Q), r, x0, jnp.zeros((N, 1)),
-                       settings=settings)
+    def L(q_scale, r, x0):
+        sol = lqt.ilqt(PEND, W._replace(Q=q_scale * W.Q), r, x0, jnp.zeros((N, 1)))
         return jnp.vdot(cu, sol.u) + jnp.vdot(cx, sol.x)
 
     g_q, g_r, g_x0 = jax.grad(L, argnums=(0, 1, 2))(1.0, r, x0)
@@ -140,9 +153,24 @@ def test_gradients_match_central_differences():
     d0 = rng.standard_normal(2)
     fd = (L(1.0, r, x0 + eps * d0) - L(1.0, r, x0 - eps * d0)) / (2 * eps)
     np.testing.assert_allclose(jnp.vdot(g_x0, d0), fd, rtol=1e-6)
-    # the Gauss-Newton approximation (cg_max_iter=0: one LQ solve) is first order, not exact
-    g_gn = jax.grad(L)(1.0, r, x0, TIGHT._replace(cg_max_iter=0))
-    assert abs(g_gn - g_q) > 1e3 * abs(g_q) * 1e-6
+
+
+@pytest.mark.long
+def test_gauss_newton_gradient_is_first_order():
+    """cg_max_iter=0 (one LQ solve at the optimum) misses the curvature of f: its gradient is
+    off by more than the exact one's central-difference tolerance, less with each CG step."""
+    W, r, x0 = pendulum_problem()
+    cu = np.random.default_rng(2).standard_normal((N, 1))
+
+    def L(q_scale, settings):
+        return jnp.vdot(cu, lqt.ilqt(PEND, W._replace(Q=q_scale * W.Q), r, x0, jnp.zeros((N, 1)),
+                                     settings=settings).u)
+
+    eps = 1e-5
+    fd = (L(1 + eps, None) - L(1 - eps, None)) / (2 * eps)
+    errors = [abs(jax.grad(L)(1.0, lqt.ILQTSettings(cg_max_iter=i)) - fd) / abs(fd)
+              for i in (0, 1, 50)]
+    assert errors[2] < 1e-6 < errors[0] and errors[1] < errors[0]
 
 
 def test_float32_stays_float32():
@@ -158,14 +186,13 @@ def test_float32_stays_float32():
 
 
 def test_non_finite_dynamics_are_a_status():
-    """NaN from the step (values or Jacobian) is NON_FINITE, never a converged NaN result."""
-    W, r, x0 = lqt.Weights(1.0, 0.1), np.ones((5, 2)), np.zeros(2)
-    nan_step = lambda x, u: x + u * jnp.nan  # noqa: E731
-    sol = lqt.ilqt(nan_step, W, r, x0, np.zeros((4, 2)))
-    assert sol.status == I.NON_FINITE and sol.iterations == 0
-    kink = lambda x, u: x + u + jnp.sqrt(jnp.abs(x))  # noqa: E731  (d/dx = inf at x = 0)
-    sol = lqt.ilqt(kink, W, r, x0, np.zeros((4, 2)))
-    assert sol.status == I.NON_FINITE and sol.iterations == 0
+    """NaN from the step (its value at x0 = -1, its Jacobian at x0 = 0) is NON_FINITE, never a
+    converged NaN result."""
+    W, r, x0 = lqt.Weights(1.0, 0.1), np.ones((5, 2)), np.array([[-1.0, -1.0], [0.0, 0.0]])
+    sol = lqt.ilqt(lambda x, u: x + u + jnp.sqrt(x), W, r, x0, np.zeros((4, 2)))
+    np.testing.assert_array_equal(sol.status, I.NON_FINITE)
+    np.testing.assert_array_equal(sol.iterations, 0)
+    assert np.all(np.isnan(sol.x[0, 1:])) and np.all(np.isfinite(sol.x[1]))
 
 
 @pytest.mark.parametrize("case, match", [
