@@ -31,7 +31,8 @@ Gradients: ``u*`` is differentiated implicitly at the optimum (:mod:`lqtjax.core
 conjugate gradients on the exact Hessian, preconditioned by the last LQ problem), not through
 the iterations; ``x``, ``y`` and ``cost`` follow from ``u*`` by a differentiable rollout. The
 gradient is that of a converged optimum: it means little on a path whose status is not 0.
-The parameters that ``f`` closes over get no gradient.
+Traced values that ``f`` closes over (a plant parameter under the caller's ``jax.grad``) are
+hoisted by ``jax.closure_convert`` and differentiated the same way.
 """
 
 from __future__ import annotations
@@ -133,7 +134,7 @@ def _finite(*arrays):
 
 
 def _iteration(f, g, settings, prob: st.Problem, s: _State) -> _State:
-    """One linearisation, LQ step and line search (module docstring)."""
+    """One linearisation, LQ step and line search (module docstring); ``f(x, u)`` bound."""
     rtol, step_tol, _ = _tolerances(settings, s.J.dtype)
     A, B, C = st.linearise(f, g, prob.D, s.x, s.u)
     step = st.gn_step(g, prob, s.x, s.u, A, B, C, settings.mu)
@@ -162,7 +163,9 @@ def _iteration(f, g, settings, prob: st.Problem, s: _State) -> _State:
 
 
 def iterate(f, g, settings: ILQTSettings, prob: st.Problem, u_init: Array) -> _State:
-    """The iteration of one path from ``u_init (N, m)`` (a ``lax.while_loop``)."""
+    """The iteration of one path from ``u_init (N, m)`` (a ``lax.while_loop``); ``f``
+    closure-converted (:func:`~lqtjax.core.ilqt_steps.bind`)."""
+    f = st.bind(f, prob)
     x = st.rollout(f, prob.x0, u_init)
     J = st.cost(g, prob, x, u_init)
     ok = _finite(x, J)
@@ -198,7 +201,7 @@ _optimum.defvjp(_optimum_fwd, _optimum_bwd)
 
 def _one(f, g, settings, prob, u_init) -> ILQTSolution:
     u, (K, iterations, status) = _optimum(f, g, settings, prob, u_init)
-    x = st.rollout(f, prob.x0, u)
+    x = st.rollout(st.bind(f, prob), prob.x0, u)
     return ILQTSolution(x=x, u=u, y=st.outputs(g, prob.D, x), K=jax.lax.stop_gradient(K),
                         cost=st.cost(g, prob, x, u), iterations=iterations, status=status)
 
@@ -296,16 +299,23 @@ def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D):
 
     g = None if output_fn is None else (lambda x: jnp.asarray(output_fn(x), dtype))
     (N, m), p = u_init.shape[-2:], reference.shape[-1]
+    # traced values that step closes over (a plant parameter under the caller's grad) become
+    # arguments, so that the implicit gradient reaches them (Problem.params)
+    f, params = jax.closure_convert(f, x0.reshape(-1, x0.shape[-1])[0], u_init[..., 0, :]
+                                    .reshape(-1, m)[0])
     Q, Q_N = tv.per_step(weights.Q, "Q", p, N, dtype)
     P, _ = tv.per_step(weights.P, "P", m, N, dtype)
     S_N = weight_matrix(weights.S, p, "S", dtype) + Q_N
     arrays = {"r": (reference, 2), "u_ref": (u_ref, 2), "x0": (x0, 1), "u_init": (u_init, 2)}
     batch = jnp.broadcast_shapes(*(a.shape[:a.ndim - c] for a, c in arrays.values()))
     if not batch:
-        return _one(f, g, settings, st.Problem(Q, P, S_N, reference, u_ref, x0, D), u_init)
+        return _one(f, g, settings, st.Problem(Q, P, S_N, reference, u_ref, x0, D,
+                                               tuple(params)), u_init)
     flat = {k: _batched(a, batch, c) for k, (a, c) in arrays.items()}
-    prob = st.Problem(Q, P, S_N, flat["r"][0], flat["u_ref"][0], flat["x0"][0], D)
-    axes = st.Problem(None, None, None, flat["r"][1], flat["u_ref"][1], flat["x0"][1], None)
+    prob = st.Problem(Q, P, S_N, flat["r"][0], flat["u_ref"][0], flat["x0"][0], D,
+                      tuple(params))
+    axes = st.Problem(None, None, None, flat["r"][1], flat["u_ref"][1], flat["x0"][1], None,
+                      None)
     sol = jax.vmap(functools.partial(_one, f, g, settings), in_axes=(axes, flat["u_init"][1]))(
         prob, flat["u_init"][0])
     return jax.tree.map(lambda a: a.reshape((*batch, *a.shape[1:])), sol)
@@ -348,7 +358,8 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
 
     Compiled at its entry (``jax.jit``; a new shape, dtype, ``step``, ``output`` or settings
     compiles anew); works under ``jax.jit``/``jax.vmap``; ``jax.grad`` of the results with
-    respect to weights, reference, x0 and u_ref is the implicit gradient at the optimum.
+    respect to weights, reference, x0, u_ref and traced values that ``step`` closes over is the
+    implicit gradient at the optimum (``K``, ``iterations`` and ``status`` carry none).
     """
     settings = ILQTSettings() if settings is None else settings
     _check_settings(settings)

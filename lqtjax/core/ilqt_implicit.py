@@ -6,7 +6,8 @@ Hessian of the reduced cost ``J(u) = J(rollout(f, x0, u), u)``, curvature of f a
 So the reverse mode of ``u*`` is: solve ``H v = u_bar``, then ``theta_bar = -(d/dtheta)
 (grad_u J(u*, theta) . v)`` (one ``jax.vjp``). Nothing is differentiated through the iterations
 (:func:`jax.custom_vjp` in :mod:`lqtjax.core.ilqt`); ``theta`` is every array of the problem:
-the weights, the reference, ``u_ref`` and ``x0``.
+the weights, the reference, ``u_ref``, ``x0`` and the traced values that the step function
+closes over (``Problem.params``: a plant parameter under the caller's ``jax.grad``).
 
 ``H v = u_bar`` is solved by conjugate gradients on Hessian-vector products (forward over
 reverse through the rollout), preconditioned by the Gauss-Newton Hessian ``H_GN`` at ``u*``
@@ -30,6 +31,7 @@ from lqtjax.core import tv_passes as tp
 
 def _gn_inverse(f, g, prob: st.Problem, u: Array):
     """``b -> H_GN^-1 b`` at ``u`` (the minimiser of ``1/2 du'H_GN du - b'du``, one LQ solve)."""
+    f = st.bind(f, prob)
     x = st.rollout(f, prob.x0, u)
     A, B, C = st.linearise(f, g, prob.D, x, u)
     gains = st.gn_gains(A, B, C, prob, 0.0)

@@ -48,6 +48,8 @@ class Problem(NamedTuple):
         u_ref: ``(N, m)`` control reference.
         x0: ``(n,)`` initial state.
         D: ``(p, n)`` linear output matrix, or ``None`` when an output function is given.
+        params: the arrays that the step function closes over (``jax.closure_convert``): the
+            step is ``f(x, u, *params)`` (:func:`bind`), so that they are differentiated too.
     """
 
     Q: Array
@@ -57,6 +59,12 @@ class Problem(NamedTuple):
     u_ref: Array
     x0: Array
     D: Array | None
+    params: tuple = ()
+
+
+def bind(f, prob: Problem):
+    """The step ``(x, u) -> f(x, u, *prob.params)`` of a closure-converted ``f``."""
+    return lambda x, u: f(x, u, *prob.params)
 
 
 class GNStep(NamedTuple):
@@ -92,7 +100,7 @@ def closed_loop(f, x0, xbar, ubar, K, k, alpha) -> tuple[Array, Array]:
 
     def step(x, xs):
         xb, ub, K_k, k_k = xs
-        u = ub + alpha * k_k + K_k @ (x - xb)
+        u = ub + alpha * k_k + tp.mv(K_k, x - xb)
         x1 = f(x, u)
         return x1, (x1, u)
 
@@ -115,8 +123,8 @@ def cost(g, prob: Problem, x: Array, u: Array) -> Array:
 
 
 def reduced_cost(f, g, prob: Problem, u: Array) -> Array:
-    """``J(u)`` of the rollout of ``u`` from ``prob.x0``."""
-    return cost(g, prob, rollout(f, prob.x0, u), u)
+    """``J(u)`` of the rollout of ``u`` from ``prob.x0`` (``f`` closure-converted)."""
+    return cost(g, prob, rollout(bind(f, prob), prob.x0, u), u)
 
 
 def linearise(f, g, D, x: Array, u: Array) -> tuple[Array, Array, Array]:

@@ -13,9 +13,13 @@ is one ``lax.scan`` with a small step, written as its equation:
 - :func:`cost`: ``J`` evaluated along the rollout (a sum of nonnegative terms).
 
 Every array carries its time axis first; the step matrices are small (n, m, p of a few), so the
-products are plain ``@``. The solves with ``M_k`` are :func:`lqtjax.core.linalg.spd_solve`, an
-unrolled Cholesky factorisation that fuses into the scan body (a library Cholesky there is one
-kernel call per step: about 150 us on an H100, by ``spd_solve``'s docstring).
+products are broadcast sums (:func:`lqtjax.core.linalg.mm`, :func:`mv`) that XLA fuses into the
+scan body, where a ``dot`` is a kernel call per product: the three passes of n = 4, m = 2,
+N = 60 on the 2-core CPU, float64, ran 0.27 -> 0.12 ms for one plant and 21.6 -> 18.3 ms for
+256 plants under ``vmap`` (medians of 15, interleaved; same results to 5e-14). The solves with
+``M_k`` are :func:`lqtjax.core.linalg.spd_solve`, an unrolled Cholesky factorisation that fuses
+into the scan body (a library Cholesky there is one kernel call per step: about 150 us on an
+H100, by ``spd_solve``'s docstring).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
-from lqtjax.core.linalg import spd_solve
+from lqtjax.core.linalg import mm, spd_solve
 
 
 class TVGains(NamedTuple):
@@ -41,6 +45,11 @@ class TVGains(NamedTuple):
     R: Array
     K: Array
     M: Array
+
+
+def mv(M: Array, v: Array) -> Array:
+    """``M (i, j) @ v (j,)`` as a broadcast sum (fuses in a scan body; see ``linalg.mm``)."""
+    return jnp.sum(M * v[..., None, :], axis=-1)
 
 
 def sym(X: Array) -> Array:
@@ -63,11 +72,11 @@ def riccati_pass(A: Array, B: Array, W: Array, P: Array, R_N: Array) -> TVGains:
 
     def step(R1, xs):
         A_k, B_k, W_k, P_k = xs
-        BR = B_k.T @ R1
-        M = sym(P_k + BR @ B_k)
-        K = -spd_solve(M, BR @ A_k)
-        Acl = A_k + B_k @ K
-        R = sym(W_k + K.T @ P_k @ K + Acl.T @ R1 @ Acl)  # Joseph form: PSD by construction
+        BR = mm(B_k.T, R1)
+        M = sym(P_k + mm(BR, B_k))
+        K = -spd_solve(M, mm(BR, A_k))
+        Acl = A_k + mm(B_k, K)
+        R = sym(W_k + mm(mm(K.T, P_k), K) + mm(mm(Acl.T, R1), Acl))  # Joseph form: PSD
         return R, (R1, K, M)
 
     R_0, (R_next, K, M) = jax.lax.scan(step, sym(R_N), (A, B, W, P), reverse=True)
@@ -92,9 +101,9 @@ def affine_pass(A: Array, B: Array, c: Array, w: Array, P: Array, u_ref: Array,
 
     def step(h1, xs):
         A_k, B_k, c_k, w_k, P_k, ur_k, R1, M = xs
-        lam_c = R1 @ c_k + h1  # costate at k+1 of the uncontrolled step
-        k_k = -spd_solve(M, (B_k.T @ lam_c - P_k @ ur_k)[:, None])[:, 0]
-        h = w_k + A_k.T @ (R1 @ (B_k @ k_k) + lam_c)
+        lam_c = mv(R1, c_k) + h1  # costate at k+1 of the uncontrolled step
+        k_k = -spd_solve(M, (mv(B_k.T, lam_c) - mv(P_k, ur_k))[:, None])[:, 0]
+        h = w_k + mv(A_k.T, mv(R1, mv(B_k, k_k)) + lam_c)
         return h, (h1, k_k)
 
     xs = (A, B, c, w, P, u_ref, gains.R[1:], gains.M)
@@ -108,8 +117,8 @@ def forward_pass(A: Array, B: Array, c: Array, K: Array, k: Array,
 
     def step(x, xs):
         A_k, B_k, c_k, K_k, k_k = xs
-        u = K_k @ x + k_k
-        x1 = A_k @ x + B_k @ u + c_k
+        u = mv(K_k, x) + k_k
+        x1 = mv(A_k, x) + mv(B_k, u) + c_k
         return x1, (x1, u)
 
     _, (x_next, u) = jax.lax.scan(step, x0, (A, B, c, K, k))

@@ -156,6 +156,20 @@ def test_gradients_match_central_differences():
 
 
 @pytest.mark.long
+def test_gradient_of_a_plant_parameter():
+    """A traced value the step function closes over (the mass) is differentiated implicitly."""
+    W, r, x0 = pendulum_problem()
+
+    def L(mass):
+        return jnp.sum(lqt.ilqt(lqt.nonlinear.pendulum(DT, mass=mass), W, r, x0,
+                                jnp.zeros((N, 1))).u ** 2)
+
+    eps = 1e-5
+    np.testing.assert_allclose(jax.grad(L)(1.2), (L(1.2 + eps) - L(1.2 - eps)) / (2 * eps),
+                               rtol=1e-6)
+
+
+@pytest.mark.long
 def test_gauss_newton_gradient_is_first_order():
     """cg_max_iter=0 (one LQ solve at the optimum) misses the curvature of f: its gradient is
     off by more than the exact one's central-difference tolerance, less with each CG step."""
