@@ -209,6 +209,26 @@ def test_non_finite_dynamics_are_a_status():
     assert np.all(np.isnan(sol.x[0, 1:])) and np.all(np.isfinite(sol.x[1]))
 
 
+def test_no_descent_is_a_line_search_failure():
+    """A kink the Jacobian cannot see (d|u|/du = 0 at 0 in JAX): the LQ step predicts a decrease
+    that no step size gives; the path reports it and keeps u_init."""
+    W, r = lqt.Weights(1.0, 0.01, 1.0), np.array([[0.0], [1.0]])
+    sol = lqt.ilqt(lambda x, u: x + u - 3 * jnp.abs(u), W, r, np.zeros(1), np.zeros((1, 1)))
+    assert sol.status == I.LINE_SEARCH_FAILED and sol.iterations == 0
+    np.testing.assert_array_equal(sol.u, 0.0)
+
+
+@pytest.mark.long
+def test_levenberg_marquardt_reaches_the_same_optimum():
+    W, r, x0 = pendulum_problem()
+    plain = lqt.ilqt(PEND, W, r, x0, np.zeros((N, 1)))
+    damped = lqt.ilqt(PEND, W, r, x0, np.zeros((N, 1)),
+                      settings=lqt.ILQTSettings(mu=0.01, max_iter=200))
+    assert damped.status == I.CONVERGED and damped.iterations > plain.iterations
+    np.testing.assert_allclose(damped.cost, plain.cost, rtol=1e-12)
+    assert _rel(damped.u, np.asarray(plain.u)) < 1e-6
+
+
 @pytest.mark.parametrize("case, match", [
     ("step_shape", r"step\(x, u\) must return .* shape \(2,\).* got \(3,\)"),
     ("step_tuple", r"step\(x, u\) must return .* got tuple"),
