@@ -16,8 +16,10 @@ wall time of ``--repeats`` calls, the mean and max iterations, time per path, ti
 iteration (wall / max iterations: a batch iterates until its slowest path), the mean final cost
 and the largest relative cost difference to the other solver, path by path.
 
-trajax is not on PyPI under that name (PyPI's ``trajax`` is another project): put google/trajax's
-source on ``PYTHONPATH``; without it the trajax rows are skipped with a message.
+trajax is not on PyPI under that name (PyPI's ``trajax`` is another project): install the
+``bench-peers`` extra (google/trajax from its source, pyproject.toml) or put its source on
+``PYTHONPATH``; without it the trajax rows are skipped with a message. Measured figures:
+experiments/README.md.
 
 Usage::
 

@@ -97,6 +97,9 @@ def test_matches_direct_minimisation(plant):
     assert np.abs(vg(np.asarray(sol.u).ravel())[1]).max() < 1e-5 * np.abs(vg(0 * res.x)[1]).max()
     np.testing.assert_allclose(sol.x[1:], jax.vmap(step)(sol.x[:-1], sol.u), rtol=1e-13,
                                atol=1e-13)  # x is the rollout of u
+    warm = lqt.ilqt(step, W, r, x0, sol.u)  # a warm start at the optimum: no step to take
+    assert warm.status == I.CONVERGED and warm.iterations == 0
+    np.testing.assert_array_equal(warm.u, sol.u)
 
 
 def test_batched_paths_equal_one_by_one():
