@@ -6,7 +6,10 @@ run the recursions (sequential, blocked, parallel: :mod:`~lqtjax.core.strategies
 kernels: :mod:`~lqtjax.core.fused`), the backward Riccati pass (15)-(16)
 (:mod:`~lqtjax.core.riccati`), the adjoint (17)-(18) (:mod:`~lqtjax.core.adjoint`), the forward
 pass (19) (:mod:`~lqtjax.core.forward`), the time-varying discrete LQT
-(:mod:`~lqtjax.core.tv`, its passes in :mod:`~lqtjax.core.tv_passes`), the algebraic Riccati
+(:mod:`~lqtjax.core.tv`, its passes in :mod:`~lqtjax.core.tv_passes`), the iterative LQT of a
+nonlinear step function built on them (:mod:`~lqtjax.core.ilqt`, its iteration's parts in
+:mod:`~lqtjax.core.ilqt_steps`, its implicit gradient in :mod:`~lqtjax.core.ilqt_implicit`:
+the step is any user function, so the core still knows no plant), the algebraic Riccati
 equations (:mod:`~lqtjax.core.are`), input validation, the one-call entry point
 (:mod:`~lqtjax.core.solve`, its result in :mod:`~lqtjax.core.solution`) and the prepared plan
 that splits it into a reference-independent and a per-reference half
