@@ -8,7 +8,8 @@ kernels: :mod:`~lqtjax.core.fused`), the backward Riccati pass (15)-(16)
 pass (19) (:mod:`~lqtjax.core.forward`), the time-varying discrete LQT
 (:mod:`~lqtjax.core.tv`, its passes in :mod:`~lqtjax.core.tv_passes`), the iterative LQT of a
 nonlinear step function built on them (:mod:`~lqtjax.core.ilqt`, its iteration's parts in
-:mod:`~lqtjax.core.ilqt_steps`, its implicit gradient in :mod:`~lqtjax.core.ilqt_implicit`:
+:mod:`~lqtjax.core.ilqt_steps`, its implicit gradient in :mod:`~lqtjax.core.ilqt_implicit`,
+its checks in :mod:`~lqtjax.core.ilqt_checks`:
 the step is any user function, so the core still knows no plant), the algebraic Riccati
 equations (:mod:`~lqtjax.core.are`), input validation, the one-call entry point
 (:mod:`~lqtjax.core.solve`, its result in :mod:`~lqtjax.core.solution`) and the prepared plan

@@ -42,10 +42,10 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from lqtjax.core import ilqt_checks as ck
 from lqtjax.core import ilqt_implicit as imp
 from lqtjax.core import ilqt_steps as st
 from lqtjax.core import tv
@@ -206,64 +206,16 @@ def _one(f, g, settings, prob, u_init) -> ILQTSolution:
                         cost=st.cost(g, prob, x, u), iterations=iterations, status=status)
 
 
-def _shape_of(fn, *args):
-    """The ``jax.eval_shape`` of ``fn(*args)``: a shape tuple, or the type when not one array."""
-    out = jax.eval_shape(fn, *args)
-    return tuple(out.shape) if isinstance(out, jax.ShapeDtypeStruct) else type(out).__name__
-
-
-def check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype) -> tuple:
-    """Trace-time checks of :func:`ilqt`'s arguments; the broadcast batch shape.
-
-    Raises:
-        TypeError: ``step`` or ``output`` not callable where one is needed, ``weights`` not a
-            ``Weights``.
-        ValueError: a shape that does not fit, naming the argument and the expected and actual
-            shapes: among them ``step(x, u)`` not returning one array of x's shape ``(n,)``.
-    """
-    if not callable(step):
-        raise TypeError(f"step must be a function step(x, u) -> x_next, got {type(step).__name__}")
-    if not isinstance(weights, Weights):
-        raise TypeError(f"weights must be an lqtjax.Weights, got {type(weights).__name__}")
-    sx, su, sr = np.shape(x0), np.shape(u_init), np.shape(reference)
-    if len(sx) < 1 or sx[-1] == 0:
-        tv.shape_error("x0", "(..., n) with n >= 1", sx)
-    if len(su) < 2 or 0 in su[-2:]:
-        tv.shape_error("u_init", "(..., N, m) with N, m >= 1", su)
-    n, (N, m) = sx[-1], su[-2:]
-    x_s, u_s = jax.ShapeDtypeStruct((n,), dtype), jax.ShapeDtypeStruct((m,), dtype)
-    got = _shape_of(step, x_s, u_s)
-    if got != (n,):
-        raise ValueError(f"step(x, u) must return the next state, an array of shape ({n},) (x0 "
-                         f"has {n} states, u_init {m} inputs), got {got}")
-    if output is None:
-        p = n
-    elif callable(output):
-        p = sr[-1] if sr else 0
-        got = _shape_of(output, x_s)
-        if got != (p,):
-            raise ValueError(f"output(x) must return an array of shape ({p},) (the reference has "
-                             f"{p} outputs), got {got}")
+def _weights(weights, N, m, p, dtype):
+    """``Q (..., N, p, p)``, ``P (..., N, m, m)``, ``S_N (..., p, p)`` (Q_N joins S)."""
+    Q, P, S = weights
+    if Q.ndim > 3:
+        Q, Q_N = Q[..., :N, :, :], (Q[..., N, :, :] if Q.shape[-3] == N + 1 else 0.0)
     else:
-        if np.ndim(output) != 2 or np.shape(output)[1] != n or np.shape(output)[0] == 0:
-            tv.shape_error("output", f"(p, {n}) (a linear output y = D x), or a function",
-                           np.shape(output))
-        p = np.shape(output)[0]
-    batches = {"reference": tv.batch_axes("reference", sr, (N + 1, p), f"(..., {N + 1}, {p}) (N+1 "
-                                     f"samples, as u_init has N = {N} steps, of {p} outputs)"),
-               "x0": sx[:-1], "u_init": su[:-2]}
-    if u_ref is not None:
-        batches["u_ref"] = tv.batch_axes("u_ref", np.shape(u_ref), (N, m), f"(..., {N}, {m})")
-    tv.check_weight_shape("weights.Q", np.shape(weights.Q), p, (N, N + 1))
-    tv.check_weight_shape("weights.P", np.shape(weights.P), m, (N,))
-    if weights.S is not None:
-        tv.check_weight_shape("weights.S", np.shape(weights.S), p, ())
-    try:
-        return tuple(np.broadcast_shapes(*batches.values()))
-    except ValueError:
-        got = ", ".join(f"{k} {v}" for k, v in batches.items())
-        raise ValueError(f"the leading batch axes of the inputs must broadcast together, got "
-                         f"{got}") from None
+        Q, Q_N = tv.per_step(Q, "Q", p, N, dtype)
+    P = P if P.ndim > 3 else tv.per_step(P, "P", m, N, dtype)[0]
+    S = S if S is not None and S.ndim > 2 else weight_matrix(S, p, "S", dtype)
+    return Q, P, S + Q_N
 
 
 def _check_settings(s: ILQTSettings) -> None:
@@ -303,19 +255,17 @@ def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D):
     # arguments, so that the implicit gradient reaches them (Problem.params)
     f, params = jax.closure_convert(f, x0.reshape(-1, x0.shape[-1])[0], u_init[..., 0, :]
                                     .reshape(-1, m)[0])
-    Q, Q_N = tv.per_step(weights.Q, "Q", p, N, dtype)
-    P, _ = tv.per_step(weights.P, "P", m, N, dtype)
-    S_N = weight_matrix(weights.S, p, "S", dtype) + Q_N
-    arrays = {"r": (reference, 2), "u_ref": (u_ref, 2), "x0": (x0, 1), "u_init": (u_init, 2)}
+    Q, P, S_N = _weights(weights, N, m, p, dtype)
+    arrays = {"Q": (Q, 3), "P": (P, 3), "S_N": (S_N, 2), "r": (reference, 2), "u_ref": (u_ref, 2),
+              "x0": (x0, 1), "u_init": (u_init, 2)}
     batch = jnp.broadcast_shapes(*(a.shape[:a.ndim - c] for a, c in arrays.values()))
     if not batch:
         return _one(f, g, settings, st.Problem(Q, P, S_N, reference, u_ref, x0, D,
                                                tuple(params)), u_init)
     flat = {k: _batched(a, batch, c) for k, (a, c) in arrays.items()}
-    prob = st.Problem(Q, P, S_N, flat["r"][0], flat["u_ref"][0], flat["x0"][0], D,
-                      tuple(params))
-    axes = st.Problem(None, None, None, flat["r"][1], flat["u_ref"][1], flat["x0"][1], None,
-                      None)
+    names = ("Q", "P", "S_N", "r", "u_ref", "x0")
+    prob = st.Problem(*(flat[k][0] for k in names), D, tuple(params))
+    axes = st.Problem(*(flat[k][1] for k in names), None, None)
     sol = jax.vmap(functools.partial(_one, f, g, settings), in_axes=(axes, flat["u_init"][1]))(
         prob, flat["u_init"][0])
     return jax.tree.map(lambda a: a.reshape((*batch, *a.shape[1:])), sol)
@@ -336,7 +286,8 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
         weights: ``lqt.Weights(Q, P, S)`` as in :func:`lqtjax.solve_tv` (Q a scalar, ``(p,)``,
             ``(p, p)``, ``(N, p, p)`` or ``(N+1, p, p)``; P a scalar, ``(m,)``, ``(m, m)`` or
             ``(N, m, m)``, positive definite; S a scalar, ``(p,)``, ``(p, p)`` or ``None``).
-            No batch axes (``jax.vmap`` over ``ilqt`` for weights per path).
+            Weights per path: batch axes before the per-step form, ``Q (..., N | N+1, p, p)``,
+            ``P (..., N, m, m)``, ``S (..., p, p)``.
         reference: ``(..., N+1, p)`` r_0..r_N.
         x0: ``(..., n)`` initial state.
         u_init: ``(..., N, m)`` initial controls (a warm start, e.g. a linear LQT's plan).
@@ -345,8 +296,8 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
         u_ref: ``(..., N, m)`` control reference, default zeros.
         settings: :class:`ILQTSettings` (``None``: the defaults).
 
-    Leading batch axes (``...``) of reference, x0, u_init and u_ref broadcast together; each
-    path iterates on its own (``vmap``).
+    Leading batch axes (``...``) of reference, x0, u_init, u_ref and the weights broadcast
+    together; each path iterates on its own (``vmap``).
 
     Returns:
         :class:`ILQTSolution`, in the promoted dtype of the arrays (float32 stays float32). It
@@ -354,7 +305,7 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
 
     Raises:
         TypeError / ValueError: at trace time, on bad types, shapes or settings, naming the
-            argument (:func:`check_ilqt`).
+            argument (:func:`lqtjax.core.ilqt_checks.check_ilqt`).
 
     Compiled at its entry (``jax.jit``; a new shape, dtype, ``step``, ``output`` or settings
     compiles anew); works under ``jax.jit``/``jax.vmap``; ``jax.grad`` of the results with
@@ -367,8 +318,7 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
     names = ("weights.Q", "weights.P", "weights.S", "reference", "x0", "u_init", "u_ref",
              "output")
     dtype = V.result_dtype(*weights, reference, x0, u_init, u_ref, D, names=names)
-    batch = check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype)
-    del batch
+    ck.check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype)
     x0, u_init, reference = (jnp.asarray(a, dtype) for a in (x0, u_init, reference))
     n, (N, m) = x0.shape[-1], u_init.shape[-2:]
     u_ref = jnp.zeros((N, m), dtype) if u_ref is None else jnp.asarray(u_ref, dtype)

@@ -125,6 +125,23 @@ def test_batched_paths_equal_one_by_one():
     np.testing.assert_array_equal(bad.u[2], batch.u[2])
 
 
+def test_weights_per_path_equal_one_by_one():
+    """Weights with batch axes before their per-step form: Q (3, N+1, p, p), P (3, N, 1, 1)."""
+    W, r, x0 = pendulum_problem()
+    scale = np.array([0.5, 1.0, 4.0])[:, None, None, None]
+    Q = scale * np.broadcast_to(W.Q, (N + 1, 2, 2))  # the last sample joins S
+    P = scale[::-1] * np.full((N, 1, 1), W.P)
+    batch = lqt.ilqt(PEND, W._replace(Q=Q, P=P), r, x0, np.zeros((N, 1)))
+    np.testing.assert_array_equal(batch.status, I.CONVERGED)
+    for b in range(3):
+        one = lqt.ilqt(PEND, W._replace(Q=Q[b], P=P[b]), r, x0, np.zeros((N, 1)))
+        assert batch.iterations[b] == one.iterations
+        np.testing.assert_allclose(batch.u[b], one.u, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match=r"weights.P must have shape \(\.\.\., 30, 1, 1\) "
+                       r"\(weights per path\), got \(2, 30, 1, 2\)"):
+        lqt.ilqt(PEND, W._replace(P=np.zeros((2, N, 1, 2))), r, x0, np.zeros((N, 1)))
+
+
 @pytest.mark.long
 def test_under_user_jit_and_vmap():
     W, r, x0 = pendulum_problem()
