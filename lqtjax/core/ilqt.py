@@ -292,7 +292,9 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
         x0: ``(..., n)`` initial state.
         u_init: ``(..., N, m)`` initial controls (a warm start, e.g. a linear LQT's plan).
         output: ``None`` (y = x), a ``(p, n)`` matrix D (y = D x) or a function
-            ``g(x (n,)) -> y (p,)`` (static, as ``step``).
+            ``g(x (n,)) -> y (p,)`` (static, as ``step``; linearised by ``jax.jacfwd`` each
+            iteration; unlike ``step``, values it closes over get no gradient: under
+            ``jax.grad`` JAX raises ``CustomVJPException`` if they are traced).
         u_ref: ``(..., N, m)`` control reference, default zeros.
         settings: :class:`ILQTSettings` (``None``: the defaults).
 

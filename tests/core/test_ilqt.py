@@ -102,6 +102,34 @@ def test_matches_direct_minimisation(plant):
     np.testing.assert_array_equal(warm.u, sol.u)
 
 
+def tip(x):
+    """The pendulum's tip (length 1) in the plane: a nonlinear output map."""
+    return jnp.stack([jnp.sin(x[0]), -jnp.cos(x[0])])
+
+
+def test_nonlinear_output_matches_direct_minimisation():
+    """y = g(x) (the tip position): Gauss-Newton on the linearised output, the same optimum as
+    BFGS on J(u) with the output written here."""
+    _, r, x0 = pendulum_problem()
+    r_tip = np.stack([np.sin(r[:, 0]), -np.cos(r[:, 0])], -1)
+    W = lqt.Weights(Q=10.0, P=0.01, S=100.0)
+    sol = lqt.ilqt(PEND, W, r_tip, x0, np.zeros((N, 1)), output=tip)
+    assert sol.status == I.CONVERGED
+    np.testing.assert_allclose(sol.y, jax.vmap(tip)(sol.x), rtol=1e-14, atol=1e-14)
+
+    def J(u):
+        _, xs = jax.lax.scan(lambda x, u_k: (PEND(x, u_k), x), jnp.asarray(x0),
+                             jnp.concatenate([u.reshape(N, 1), u[-1:, None]]))
+        e = jax.vmap(tip)(xs) - r_tip
+        return 0.5 * (10.0 * jnp.sum(e[:N] ** 2) + 0.01 * jnp.sum(u ** 2) + 100.0 * e[N] @ e[N])
+
+    vg = jax.jit(jax.value_and_grad(J))
+    res = scipy.optimize.minimize(lambda u: [np.asarray(a) for a in vg(u)], np.zeros(N),
+                                  jac=True, method="BFGS", options=dict(gtol=1e-9, maxiter=4000))
+    np.testing.assert_allclose(sol.cost, res.fun, rtol=1e-9)
+    assert _rel(sol.u, res.x.reshape(N, 1)) < 1e-4
+
+
 def test_batched_paths_equal_one_by_one():
     W, r, x0 = pendulum_problem()
     refs = np.stack([r, pendulum_problem(0.5)[1], pendulum_problem(3.0)[1]])
