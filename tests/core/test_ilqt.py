@@ -154,15 +154,17 @@ def test_batched_paths_equal_one_by_one():
 
 
 def test_weights_per_path_equal_one_by_one():
-    """Weights with batch axes before their per-step form: Q (3, N+1, p, p), P (3, N, 1, 1)."""
+    """Weights with batch axes before their per-step form, Q (3, N+1, p, p) (its last sample
+    joins S) and P (3, N, 1, 1), against one solve per path with that path's weights."""
     W, r, x0 = pendulum_problem()
-    scale = np.array([0.5, 1.0, 4.0])[:, None, None, None]
-    Q = scale * np.broadcast_to(W.Q, (N + 1, 2, 2))  # the last sample joins S
-    P = scale[::-1] * np.full((N, 1, 1), W.P)
+    q, p_ = np.array([0.5, 1.0, 4.0]), np.array([2.0, 1.0, 0.5])
+    Q = q[:, None, None, None] * np.broadcast_to(W.Q, (N + 1, 2, 2))
+    P = p_[:, None, None, None] * np.full((N, 1, 1), W.P)
     batch = lqt.ilqt(PEND, W._replace(Q=Q, P=P), r, x0, np.zeros((N, 1)))
     np.testing.assert_array_equal(batch.status, I.CONVERGED)
-    for b in range(3):
-        one = lqt.ilqt(PEND, W._replace(Q=Q[b], P=P[b]), r, x0, np.zeros((N, 1)))
+    for b in range(3):  # the shapes of pendulum_problem's weights: no new compile
+        one = lqt.ilqt(PEND, lqt.Weights(q[b] * W.Q, p_[b] * W.P, W.S + Q[b, N]), r, x0,
+                       np.zeros((N, 1)))
         assert batch.iterations[b] == one.iterations
         np.testing.assert_allclose(batch.u[b], one.u, rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match=r"weights.P must have shape \(\.\.\., 30, 1, 1\) "
