@@ -95,25 +95,41 @@ def _rate(sol, system, W, reference):
 
 
 def from_solution(sol, system: LinearSystem, weights: Weights | None = None,
-               reference: ArrayLike | None = None, *, method: str = "continuous") -> Trajectory:
+                  reference: ArrayLike | None = None, *, method: str = "continuous",
+                  dt: float | None = None) -> Trajectory:
     """The continuous-time trajectory of ``sol = lqt.solve(system, weights, reference, ...)``.
+
+    With ``method="discrete"`` the pieces are the exact zero-order-hold trajectory wherever it
+    is a cubic in time (a chain of at most three integrators per axis, as
+    ``systems.double_integrator`` / ``triple_integrator``): the Hermite cubic matches it at both
+    ends with both slopes. So the limits of a :func:`lqtjax.constrained.solve_constrained`
+    solution (a ``ConstrainedSolution``, which has no ``t``: pass ``dt``) hold between the
+    samples as they do for the ZOH states (see ``derivative_limits(dt=)``).
 
     Args:
         sol: a ``Solution`` with ``x`` and ``u`` (and, for ``method="continuous"``, ``h`` and
-            ``R``).
+            ``R``), or a ``ConstrainedSolution`` (``method="discrete"`` and ``dt``).
         system: the plant it was solved for.
         weights: its weights (continuous only: for ``u'``).
         reference: ``(..., N+1, p)`` its reference (continuous only).
         method: the ``method`` of the solve.
+        dt: the sample period, for a solution without ``t`` (a time-scaled constrained
+            solution: ``dt`` times its ``scale``, one path at a time).
 
     Returns:
         :class:`Trajectory`.
     """
     A, B, D = (jnp.asarray(a, sol.x.dtype) for a in system)
     system = LinearSystem(A, B, D)
+    t = getattr(sol, "t", None)
+    if t is None:
+        if dt is None or not dt > 0:
+            raise ValueError(f"dt must be a positive sample period for a solution without t "
+                             f"({type(sol).__name__}), got {dt!r}")
+        t = dt * jnp.arange(sol.x.shape[-2], dtype=sol.x.dtype)
     if method == "discrete":
         du = jnp.zeros_like(sol.u)
-        return Trajectory(sol.t, sol.x, sol.u, du, jnp.asarray(True), system)
+        return Trajectory(t, sol.x, sol.u, du, jnp.asarray(True), system)
     if method != "continuous":
         raise ValueError(f"method must be 'continuous' or 'discrete', got {method!r}")
     if weights is None or reference is None or sol.h is None or sol.R is None:
@@ -122,7 +138,7 @@ def from_solution(sol, system: LinearSystem, weights: Weights | None = None,
     W = as_matrices(weights, system.n_outputs, system.n_inputs, sol.x.dtype)
     part = sol._replace(y=None, G=None, cost=None, status=None)
     du = _rate(part, system, W, jnp.asarray(reference, sol.x.dtype))
-    return Trajectory(sol.t, sol.x, sol.u, du, jnp.asarray(False), system)
+    return Trajectory(t, sol.x, sol.u, du, jnp.asarray(False), system)
 
 
 @jax.jit

@@ -116,6 +116,13 @@ def test_limits_hold_between_the_samples_with_dt():
         sol = C.solve_constrained(system, W, ref, dt, limits)
         assert bool(sol.feasible)
         peaks[name] = _zoh_velocity_peak(np.asarray(sol.x), np.asarray(sol.u), dt, 1)
+        if name == "between":  # the continuous-time evaluator, 64 points a step
+            traj = lqt.interpolate.from_solution(sol, system, method="discrete", dt=dt)
+            t = (dt * np.arange(N)[:, None] + np.linspace(0.0, dt, 64)[None]).ravel()
+            pt = traj(jnp.asarray(t))
+            v, a = np.abs(np.asarray(pt.velocity)), np.abs(np.asarray(pt.acceleration))
+            assert v.max() <= vmax * (1 + 1e-3) and a.max() <= amax * (1 + 1e-3)
+            np.testing.assert_allclose(v.max(), peaks[name], rtol=1e-9)  # the ZOH polynomial's
     assert peaks["between"] <= vmax * (1 + 1e-3)
     assert peaks["samples"] > vmax * (1 + 1e-3)  # the excursion the tightening removes
     np.testing.assert_allclose(
