@@ -9,10 +9,12 @@ Compile time dominates this file (about 5-15 s per (method, horizon, strategy, d
 CPU), so the solves of one plant are compiled together in one ``jax.jit`` (``lqt.solve`` works
 under ``jit``; its entry value checks are then skipped, so every status is checked here instead):
 
-- plant 4 (n=4, m=2, p=2): both methods x all three horizons x both strategies in float64, and
-  ``strategy="auto"`` (bitwise sequential on CPU); in float32 the finite horizon of both methods
-  (where the Riccati pass itself is an associative scan) and the continuous infinite horizon,
-  against float32 sequential and float64 sequential;
+- plant 4 (n=4, m=2, p=2): in float64 both strategies on the finite horizon of both methods
+  (where the Riccati pass itself is the strategy's scan) and the continuous infinite horizon
+  (the constant-map passes, which the discrete and the paper's infinite horizons share); every
+  method x horizon under ``LQTJAX_LONG=1`` (``make test-long``); and ``strategy="auto"``
+  (bitwise sequential on CPU); in float32 the same three cases, against float32 sequential and
+  float64 sequential;
 - plant 2 (n=2, m=1, p=1): gradients of the summed cost (continuous, finite) w.r.t. the scalar Q,
   P and the reference, parallel vs sequential and vs central finite differences, and the primal
   fields of that solve.
@@ -22,6 +24,8 @@ exercised; parallel: the associative scans' odd-length levels). The property doe
 N, but the parallel strategy's compile time grows with it (about 40 s at N = 4000): keep N small.
 The error measure is ``max|a - b| / max|b|`` over the whole field.
 """
+
+import os
 
 import jax
 import jax.numpy as jnp
@@ -92,6 +96,11 @@ def check_status(sols):
 
 PLANT = dict(seed=4, n=4, m=2, p=2)
 F32_CASES = (("continuous", "finite"), ("discrete", "finite"), ("continuous", "infinite"))
+# float64: the F32_CASES by default (one per code path of a strategy: the Riccati scan of each
+# scheme, the constant-map passes), every (method, horizon) in the long profile (the one jit of
+# all 19 solves compiled for about 40 s of the default suite's 5 minutes)
+LONG = os.environ.get("LQTJAX_LONG") == "1"
+CASES64 = tuple((m, h) for m in METHODS for h in HORIZONS) if LONG else F32_CASES
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +115,7 @@ def sols64(plant):
     @jax.jit
     def run(c):
         out = {f"{m}/{h}/{s}": solve(c, m, h, s)
-               for m in METHODS for h in HORIZONS for s in ("sequential", *ALT)}
+               for m, h in CASES64 for s in ("sequential", *ALT)}
         out["continuous/finite/auto"] = solve(c, "continuous", "finite", "auto")
         return out
 
@@ -132,8 +141,9 @@ def sols32(plant):
 
 
 @pytest.mark.parametrize("strategy", ALT)
-@pytest.mark.parametrize("method", METHODS)
-@pytest.mark.parametrize("horizon", HORIZONS)
+@pytest.mark.parametrize(("method", "horizon"), [
+    pytest.param(m, h, marks=() if (m, h) in F32_CASES else pytest.mark.long)
+    for h in HORIZONS for m in METHODS])
 def test_parallel_equals_sequential_float64(sols64, method, horizon, strategy):
     seq, par = sols64[f"{method}/{horizon}/sequential"], sols64[f"{method}/{horizon}/{strategy}"]
     errs = {f: rel(getattr(par, f), getattr(seq, f)) for f in FIELDS}
