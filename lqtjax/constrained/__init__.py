@@ -52,6 +52,11 @@ the path keeps to it; ``reason`` names the part that failed ("not converged" is 
 outside the limits) is detected by the OSQP primal infeasibility certificate
 (``status == PRIMAL_INFEASIBLE``).
 
+**Per segment.** :func:`segment_scale` gives each waypoint segment of a path its own factor
+(the waypoints retimed, resampled on the fixed ``dt`` grid to a static horizon, at rest on the
+last waypoint from the retimed end; :mod:`lqtjax.constrained.segments`), so a path is slowed
+only where its limits bind.
+
 Gradients: the ``while_loop`` solve is not reverse-differentiable. ``Settings(unrolled=True)``
 runs the same iteration as a ``lax.scan`` of ``max_iter`` iterations (frozen per path once
 converged), differentiable in forward and reverse mode by unrolling: the gradient is that of the
@@ -84,12 +89,14 @@ from lqtjax.constrained.problem import (
     status_messages,
     verdict,
 )
+from lqtjax.constrained.segments import SegmentTiming, resample, retime, segment_scale
 from lqtjax.constrained.timing import path_deviation, time_scale
 
 __all__ = [
     "DEFAULT_SETTINGS", "DEVIATES", "FEASIBLE", "FEASIBLE_VIOLATION", "INFEASIBLE", "MAX_ITER",
     "NON_FINITE", "NOT_CONVERGED", "NOT_FINITE", "OUT_OF_BOUNDS", "PRIMAL_INFEASIBLE", "SOLVED",
-    "STATUS_NAMES", "VERDICT_NAMES", "ConstrainedSolution", "Limits", "Settings", "Terminal",
-    "WarmStart", "arrival", "derivative_limits", "path_deviation", "row_curvatures",
-    "solve_constrained", "status_messages", "time_scale", "verdict",
+    "STATUS_NAMES", "VERDICT_NAMES", "ConstrainedSolution", "Limits", "SegmentTiming", "Settings",
+    "Terminal", "WarmStart", "arrival", "derivative_limits", "path_deviation", "resample",
+    "retime", "row_curvatures", "segment_scale", "solve_constrained", "status_messages",
+    "time_scale", "verdict",
 ]
