@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lqtjax.cli import assemble, limits, rest
+from lqtjax.cli import assemble, limits, rest, retime
 from lqtjax.cli import model as joint_model
 from lqtjax.cli.inputs import DEFAULT_DT, check_dt, check_x0, read_inputs
 from lqtjax.cli.memory import (
@@ -112,6 +112,7 @@ def _exports(out: Path, formats_: list[str], arrays: dict, point, names: dict, i
                     else:
                         formats.write_json(f, {"path_id": inputs.path_ids[b],
                                                **rest.per_path(arrays, b),
+                                               **retime.per_path(arrays, b),
                                                **formats.path_table(arrays, b, names)})
         written[kind] = str(folder)
     return written
@@ -199,10 +200,13 @@ def _generate(args) -> int:
     n, m = plant.system.n_states, plant.system.n_inputs
     weights = _weights(args, p, m)
     settle = rest.plan(args, plant, weights, dt)  # None: --end moving
-    if settle is not None:
+    timed = args.time_scale is not None  # the references are retimed after the limits are set
+    if timed:
+        retime.check(args, inputs)
+    elif settle is not None:
         inputs = rest.extend(inputs, settle.steps)
-    reference = inputs.reference
-    *batch, samples, p = reference.shape
+    *batch, samples, p = inputs.reference.shape
+    samples = retime.samples(args, inputs, settle) if timed else samples
     x0 = inputs.x0
     if x0 is not None:
         x0 = check_x0(x0, tuple(batch), n, f"--input {args.input}")
@@ -212,6 +216,9 @@ def _generate(args) -> int:
     chunked = args.chunk_size is not None or need > args.max_memory
     if chunked:
         plan = _chunk_plan(args, n_refs, samples, n, m, p)  # raises if one reference is too big
+        if timed:
+            raise ValueError(f"--time-scale solves the batch in one piece: drop --chunk-size, or "
+                             f"raise --max-memory (the solve needs {_size(need)})")
         if wanted != ["npz"]:
             raise ValueError(f"--format {args.format}: per-path exports need the whole batch in "
                              "memory; chunked runs write chunks/*.npz (read them with "
@@ -228,7 +235,11 @@ def _generate(args) -> int:
     hard = limits.from_args(args, plant, p, m, dtype, dt)
     solver = pipeline.make_solver(plant, W, dt, method=args.method, horizon=args.horizon,
                                   dtype=dtype, limits=hard, max_deviation=args.max_deviation)
-    flat = reference.reshape(-1, samples, p)
+    timing = retime.solve(args, inputs, plant, W, hard, dtype, samples) if timed else None
+    if timed:
+        inputs = inputs._replace(reference=timing.reference, mask=timing.mask,
+                                 length=timing.length)
+    flat = inputs.reference.reshape(-1, samples, p)
     meta = pipeline.metadata(plant, inputs.axes, dt=dt, method=args.method, horizon=args.horizon,
                              weights=weights, n_samples=samples, source=inputs.source,
                              dtype=np.dtype(dtype).name,
@@ -237,7 +248,8 @@ def _generate(args) -> int:
     if chunked:
         return _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, start,
                                  plant, settle, weights)
-    res = solver.solve_chunk(flat, x0)
+    res = solver.solve_chunk(flat, x0, timing.given if timed else None)
+    res.update(timing.arrays if timed else {})
     shared = solver.shared()
     point = interpolate.at_samples(interpolate.Trajectory(
         shared["t"], res["x"], res["u"], res["du"], np.asarray(args.method == "discrete"),
@@ -252,6 +264,7 @@ def _generate(args) -> int:
         arrays.update(rest.arrays(point, res, plant, flat, inputs.scale.reshape(-1),
                                   arrays["length"], dt))
         rest.record(meta, arrays, inputs.path_ids, settle)
+    meta.update(retime.summary(args, res, inputs.path_ids) if timed else {})
     names = {"axes": inputs.axes, "states": plant.states, "inputs": plant.inputs}
     err = np.linalg.norm(res["y"] - flat, axis=-1)[mask]
     with AtomicFiles(out) as files:
@@ -273,7 +286,7 @@ def _generate(args) -> int:
         "write_seconds": round(write_s, 3),
         "max_path_error": float(err.max()), "rms_path_error": float(np.sqrt((err**2).mean())),
         "peak_control": float(np.abs(res["u"]).max()),
-        **rest.summary(meta),
+        **rest.summary(meta), **({"time_scale": meta["time_scale"]} if timed else {}),
         **(limits.summary(args, res, inputs.path_ids) if "feasible" in res else {}),
         "trajectories": str(out / "trajectories.npz"), "preview": str(out / "preview.png"),
         "preview_shows": preview, "exports": exports,
@@ -285,8 +298,10 @@ def _generate(args) -> int:
                 "ros": {n + ".csv" for n in names} if "ros" in wanted else set()}
         summary["removed_from_earlier_run"] = remove_stale(out, keep, chunked=False)
     print(json.dumps(summary, indent=2))
+    if "feasible" in res:
+        limits.report(args, res)
     if "feasible" in res and not np.all(res["feasible"]):
-        limits.report_not_feasible(res, inputs.path_ids)
+        limits.report_not_feasible(res, inputs.path_ids, args)
         return limits.EXIT_NOT_FEASIBLE
     return 0
 
@@ -376,7 +391,7 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
                                                        joined=arrays is not None)
     print(json.dumps(summary, indent=2))
     if verdicts is not None and not np.all(verdicts["feasible"]):
-        limits.report_not_feasible(verdicts, inputs.path_ids)
+        limits.report_not_feasible(verdicts, inputs.path_ids, args)
         return limits.EXIT_NOT_FEASIBLE
     return 0
 
@@ -462,6 +477,13 @@ def add_parser(sub) -> None:
                           f"exceeds D (position units) is not feasible (default "
                           f"{limits.DEVIATION_SHARE:g} of the path's extent); paths not "
                           f"feasible exit {limits.EXIT_NOT_FEASIBLE}")
+    gen.add_argument("--time-scale", type=float, nargs="?", const=retime.DEFAULT_S_MAX,
+                     default=None, metavar="S_MAX",
+                     help="with limits and waypoints: slow each segment of each path by its "
+                          "own smallest feasible factor, at most S_MAX (default "
+                          f"{retime.DEFAULT_S_MAX:g}); the factors (time_scale), retimed "
+                          "waypoint times and duration per path go into the npz, JSON exports "
+                          "and summary (one t grid: shorter paths rest at their end)")
     gen.add_argument("--chunk-size", type=int, default=None, metavar="B",
                      help="solve in chunks of B references under OUT/chunks with a manifest, "
                           "resumable, then join them into trajectories.npz if that fits "

@@ -158,6 +158,9 @@ class Inputs(NamedTuple):
     axes: list[str]
     source: dict
     scale: np.ndarray  # (...) float64: L of each path's waypoints (lqtjax.paths.settle.scale)
+    # per path its polyline's (times (K,), points (K, p)) with dwells (lqtjax.paths.waypoints
+    # .knots): what --time-scale retimes; None for dense references
+    knots: list | None = None
 
 
 def waypoint_warnings(table, dt: float, *, speed=None, dwell: float = 0.0) -> list[str]:
@@ -212,8 +215,9 @@ def _waypoint_inputs(path: Path, suffix: str, args, data=None) -> Inputs:
               "dwell": args.dwell, "hold": args.hold,
               "warnings": waypoint_warnings(table, dt, speed=args.speed, dwell=args.dwell)}
     scale = np.array([settle.scale(p.points) for p in table.paths])
+    knots = [waypoints.knots(p, speed=args.speed, dwell=args.dwell) for p in table.paths]
     return Inputs(batch.reference, batch.mask, batch.length, dt, None, table.path_ids,
-                  table.axes, source, scale)
+                  table.axes, source, scale, knots)
 
 
 def read_inputs(args) -> Inputs:

@@ -10,8 +10,8 @@ import numpy as np
 
 from lqtjax.cli.pipeline import DEVIATION_SHARE
 
-__all__ = ["DEVIATION_SHARE", "EXIT_NOT_FEASIBLE", "LIMIT_OPTIONS", "check_options",
-           "from_args", "given", "report_not_feasible", "summary"]
+__all__ = ["DEVIATION_SHARE", "EXIT_NOT_FEASIBLE", "LIMIT_OPTIONS", "check_options", "counts",
+           "from_args", "given", "line", "remedy", "report", "report_not_feasible", "summary"]
 
 LIMIT_OPTIONS = ("vmax", "amax", "jmax", "umax")
 EXIT_NOT_FEASIBLE = 3  # some paths are not feasible under the limits (files written, marked)
@@ -72,10 +72,49 @@ def summary(args, res, path_ids) -> dict:
                                 f"{DEVIATION_SHARE:g} of each path's extent"),
         "deviation": {path_ids[i]: float(d) for i, d in enumerate(res["deviation"])},
         "admm_iterations_max": int(res["iterations"].max()),
+        "paths_with_limits": counts(res), "limits_line": line(args, res),
     }
 
 
-def report_not_feasible(res, path_ids) -> None:
+def counts(res) -> dict:
+    """How many paths are feasible, were slowed (``--time-scale``), deviate beyond the bound,
+    or failed otherwise (bounds violated, not converged, infeasible)."""
+    import lqtjax as lqt
+
+    feasible, reason = np.asarray(res["feasible"]), np.asarray(res["reason"])
+    deviate = reason == lqt.constrained.DEVIATES
+    slowed = np.asarray(res["slowed"]) if "slowed" in res else np.zeros(feasible.shape, bool)
+    return {"paths": int(feasible.size), "feasible": int(feasible.sum()),
+            "slowed": int(slowed.sum()), "deviate": int(deviate.sum()),
+            "failed": int((~feasible & ~deviate).sum())}
+
+
+def remedy(args) -> str:
+    """How to make the paths that are not feasible feasible."""
+    ts = getattr(args, "time_scale", None)
+    if ts is None:
+        return ("add --time-scale to slow each path's segments until it is feasible, or slow "
+                "their timing yourself (waypoint t further apart, or a lower --speed), relax "
+                "the limits or raise --max-deviation")
+    return (f"raise --time-scale (the largest factor, now {ts:g}), relax the limits or raise "
+            "--max-deviation")
+
+
+def line(args, res) -> str:
+    """The one-line account of a run with limits (summary ``limits_line`` and stderr)."""
+    c = counts(res)
+    text = (f"{c['paths']} paths with limits: {c['feasible']} feasible, {c['slowed']} slowed "
+            f"(--time-scale), {c['deviate']} deviate beyond the deviation bound, "
+            f"{c['failed']} failed (bounds, convergence or infeasible)")
+    return text if c["feasible"] == c["paths"] else f"{text}; to fix: {remedy(args)}"
+
+
+def report(args, res) -> None:
+    """:func:`line` on stderr."""
+    print(f"lqtjax generate: {line(args, res)}", file=sys.stderr)
+
+
+def report_not_feasible(res, path_ids, args) -> None:
     """One line on stderr: how many paths are not feasible, why, which, and how to fix it."""
     import lqtjax as lqt
 
@@ -84,5 +123,4 @@ def report_not_feasible(res, path_ids) -> None:
     print(f"lqtjax generate: {len(bad)} of {len(res['feasible'])} paths not feasible "
           f"({', '.join(why)}): {', '.join(path_ids[i] for i in bad[:10])}"
           f"{' ...' if len(bad) > 10 else ''}; their files are written and marked in the "
-          f"summary (not_feasible). Slow their timing (waypoint t further apart, or a lower "
-          f"--speed), relax the limits or raise --max-deviation", file=sys.stderr)
+          f"summary (not_feasible); to fix: {remedy(args)}", file=sys.stderr)

@@ -119,7 +119,7 @@ def per_axis(text: str, count: int, option: str, *, positive: bool = False) -> n
 
 
 class Solver(NamedTuple):
-    """``solve_chunk(refs (b, N+1, p), x0=None) -> dict`` and ``shared() -> dict``."""
+    """``solve_chunk(refs (b, N+1, p), x0=None, given=None) -> dict`` and ``shared() -> dict``."""
 
     solve_chunk: object
     shared: object
@@ -150,7 +150,10 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
     ``deviation (b,)`` (the largest distance of ``y`` to the polyline through the reference
     samples, :func:`lqtjax.constrained.path_deviation`) and ``max_deviation (b,)`` (its bound:
     ``max_deviation``, default ``DEVIATION_SHARE`` of the path's extent, the largest range of
-    one axis) come with it (``status`` is the constrained solver's).
+    one axis) come with it (``status`` is the constrained solver's). ``given = (solution,
+    deviation (b,), bound (b,))``: a constrained solve of ``refs`` done already (``lqtjax
+    generate --time-scale``: :func:`lqtjax.constrained.segment_scale`, whose deviation is to
+    the waypoints' own polyline), used instead of solving again.
     """
     import jax.numpy as jnp
 
@@ -164,10 +167,11 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
         raise ValueError(f"hard limits need method='discrete' and horizon='finite', got "
                          f"method={method!r}, horizon={horizon!r}")
 
-    def solve_limited(refs, x0) -> dict:
+    def solve_limited(refs, x0, given=None) -> dict:
         sol = lqt.solve(system, weights, refs, dt, x0, method=method, horizon=horizon,
                         outputs=("G",))
-        con = lqt.solve_constrained(system, weights, refs, dt, limits, x0)
+        con = lqt.solve_constrained(system, weights, refs, dt, limits, x0) if given is None \
+            else given[0]
         G = np.asarray(sol.G)
         memo.update(t=np.asarray(sol.t), G=G)
         x, u, y = (np.asarray(a) for a in (con.x, con.u, con.y))
@@ -181,10 +185,13 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
         cost = 0.5 * np.einsum("bi,ij,bj->b", e[:, -1], S, e[:, -1]) + 0.5 * dt * (
             np.einsum("bki,ij,bkj->b", e[:, :-1], Q, e[:, :-1])
             + np.einsum("bki,ij,bkj->b", u[:, :-1], P, u[:, :-1]))
-        dev = np.asarray(lqt.constrained.path_deviation(con.y, refs))
-        extent = np.max(np.ptp(np.asarray(refs), axis=1), axis=-1)
-        bound = (DEVIATION_SHARE * extent if max_deviation is None
-                 else np.full(dev.shape, max_deviation)).astype(dev.dtype)
+        if given is None:
+            dev = np.asarray(lqt.constrained.path_deviation(con.y, refs))
+            extent = np.max(np.ptp(np.asarray(refs), axis=1), axis=-1)
+            bound = (DEVIATION_SHARE * extent if max_deviation is None
+                     else np.full(dev.shape, max_deviation)).astype(dev.dtype)
+        else:
+            dev, bound = (np.asarray(a) for a in given[1:])
         ok, reason = lqt.constrained.verdict(con.status, con.violation, dev, bound)
         return {"x": x, "u": u, "y": y, "h": np.zeros_like(x), "cost": cost,
                 "status": np.asarray(con.status), "f": u - np.einsum("kmn,bkn->bkm", G, x),
@@ -193,11 +200,11 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
                 "iterations": np.asarray(con.iterations), "deviation": dev,
                 "max_deviation": bound}
 
-    def solve_chunk(refs, x0=None) -> dict:
+    def solve_chunk(refs, x0=None, given=None) -> dict:
         refs = jnp.asarray(refs, dtype)
         x0 = lqt.rest_state(system, refs[:, 0]) if x0 is None else jnp.asarray(x0, dtype)
         if limits is not None:
-            return solve_limited(refs, x0)
+            return solve_limited(refs, x0, given)
         sol = lqt.solve(system, weights, refs, dt, x0, method=method, horizon=horizon,
                         outputs=("x", "u", "y", "h", "G", "R", "cost"))
         memo.update(t=np.asarray(sol.t), G=np.asarray(sol.G), R=np.asarray(sol.R))
