@@ -33,8 +33,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="lqtjax", description="Trajectories with gains and feedforward by linear quadratic "
         "optimal tracking (Egeland & Lunde): generate a batch, tune the weights, reproduce the "
         "paper.", epilog="Exit codes: 0 success, 2 bad input or other error, 3 generate with "
-        "limits: some paths not feasible (files written, marked in the summary), 130 "
-        "interrupted (SIGINT), 143 terminated (SIGTERM).")
+        "limits: some paths not feasible (files written, marked in the summary; 'generate "
+        "--time-scale' slows them until they are), 130 interrupted (SIGINT), 143 terminated "
+        "(SIGTERM).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     generate.add_parser(sub)
