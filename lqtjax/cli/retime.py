@@ -29,7 +29,7 @@ __all__ = ["DEFAULT_S_MAX", "ROUNDS", "STEPS", "Timing", "check", "per_path", "s
            "solve", "summary"]
 
 DEFAULT_S_MAX = 4.0  # --time-scale without a value
-STEPS, ROUNDS = 8, 10  # the search's common-factor halvings and per-segment rounds
+STEPS, ROUNDS = 6, 8  # the common-factor halvings (within S_MAX**(1/64)) and per-segment rounds
 
 
 class Timing(NamedTuple):
