@@ -17,7 +17,13 @@ import sys
 import warnings
 
 from lqtjax import batch, constrained, core, files, laws, paths, plants
-from lqtjax.constrained import ConstrainedSolution, Limits, solve_constrained, time_scale
+from lqtjax.constrained import (
+    ConstrainedSolution,
+    Limits,
+    segment_scale,
+    solve_constrained,
+    time_scale,
+)
 from lqtjax.core import (
     are,
     decouple,
@@ -147,6 +153,7 @@ __all__ = [
     "prepare",
     "references",
     "rest_state",
+    "segment_scale",
     "servos",
     "solve",
     "solve_constrained",

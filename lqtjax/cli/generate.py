@@ -390,6 +390,8 @@ def _generate_chunked(args, out, solver, flat, x0, inputs, plan, meta, read_s, s
         summary["removed_from_earlier_run"] = remove_stale(out, {}, chunked=True,
                                                        joined=arrays is not None)
     print(json.dumps(summary, indent=2))
+    if verdicts is not None:
+        limits.report(args, verdicts)
     if verdicts is not None and not np.all(verdicts["feasible"]):
         limits.report_not_feasible(verdicts, inputs.path_ids, args)
         return limits.EXIT_NOT_FEASIBLE
