@@ -107,3 +107,21 @@ def test_time_scale_bad_input(tmp_path, capsys):
                      "--time-scale", "--out", str(tmp_path / "bad")]) == 2
     assert "path 'a' has waypoints 1 and 2 at t = 1 and 1" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.long
+def test_time_scale_with_end_rest_and_hold(tmp_path, capsys):
+    """--end rest (the default) after the retimed end: each path is at rest from its retimed
+    end, so its exports stop there (settle_time 0 to the tolerance's sample)."""
+    src = tmp_path / "fast.csv"
+    src.write_text(CSV)
+    args = [a for a in _args(src, tmp_path / "rest", "--time-scale", "3", "--hold", "0.5")
+            if a not in ("--end", "moving")]
+    assert cli.main(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    got = np.load(tmp_path / "rest" / "trajectories.npz")
+    assert got["settled"].all()
+    for b, pid in enumerate(["fast", "easy"]):
+        tp = summary["time_scale"]["waypoint_times"][pid]
+        own = int(np.ceil(tp[-1] / DT - 1e-9)) + 1
+        assert int(got["path_length"][b]) == own and int(got["length"][b]) >= own

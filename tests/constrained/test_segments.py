@@ -166,3 +166,18 @@ def test_batched_paths_have_their_own_factors():
     np.testing.assert_array_equal(both.factors[1], 1.0)
     assert np.all(both.solution.feasible)
     assert float(both.duration[1]) == 4.0
+
+
+@pytest.mark.long
+def test_float32_keeps_its_dtype():
+    dt = 0.1
+    system = lqt.systems.triple_integrator(2)
+    system = lqt.LinearSystem(*(jnp.asarray(a, jnp.float32) for a in system))
+    limits = C.derivative_limits(system, vmax=VMAX, amax=AMAX, jmax=JMAX)
+    w, t = FAST
+    res = C.segment_scale(system, WEIGHTS, jnp.asarray(w, jnp.float32), t, dt, limits,
+                          max_deviation=DEV, s_max=3.0, steps=5, rounds=6)
+    assert res.solution.y.dtype == jnp.float32 and res.factors.dtype == jnp.float32
+    assert bool(res.solution.feasible)
+    _check_limits(np.asarray(res.solution.y, np.float64), dt, tol=3e-3)
+    assert _polyline_distance(np.asarray(res.solution.y, np.float64), w) <= DEV * (1 + 1e-5)
