@@ -39,7 +39,10 @@ last feasible one:
 3. A last solve at the kept factors (warm: a few iterations) is the result.
 
 Feasibility need not be monotone in each ``s_i`` (neighbouring segments interact); the search
-returns the best timing it verified, not a proven optimum. Cost per path: ``steps + rounds +
+returns the best timing it verified, not a proven optimum. The retimed times are the
+reference's: the deviation bound is geometric, so the trajectory may pass a waypoint a little
+before or after its ``t'_i`` (a slow segment lends time to a fast neighbour); the duration to
+rest on the last waypoint is exact. Cost per path: ``steps + rounds +
 2`` warm-started ADMM solves on the one factorisation.
 """
 
