@@ -12,15 +12,16 @@ from lqtjax.files import formats
 
 VMAX, AMAX, JMAX, DEV, DT = 1.0, 3.0, 30.0, 0.05, 0.1
 # "fast" crosses 0.5 m in 0.25 s to a corner (vmax 1 needs more than 0.5 s): as timed, the
-# limited path lags and cuts the corner; "easy" is slow throughout
+# limited path lags and cuts the corner; "easy" is slow throughout and ends first (the batch
+# horizon: 3 x 2.25 s)
 CSV = """path_id,t,x,y
 fast,0,0,0
 fast,0.25,0.5,0
 fast,1.25,0.5,0.5
 fast,2.25,0.2,0.5
 easy,0,0,0
-easy,2,0.3,0
-easy,4,0.3,0.3
+easy,1,0.2,0
+easy,2,0.2,0.2
 """
 
 
