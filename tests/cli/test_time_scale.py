@@ -9,6 +9,7 @@ import pytest
 
 from lqtjax import cli
 from lqtjax.files import formats
+from lqtjax.paths import waypoints
 
 VMAX, AMAX, JMAX, DEV, DT = 1.0, 3.0, 30.0, 0.05, 0.1
 # "fast" crosses 0.5 m in 0.25 s to a corner (vmax 1 needs more than 0.5 s): as timed, the
@@ -84,7 +85,13 @@ def test_time_scale_makes_fast_waypoints_feasible(tmp_path, capsys):
         js = json.loads((out / "paths" / f"{pid}.json").read_text())
         assert js["time_scale"] == s and js["duration"] == ts["duration"][pid]
         assert len(js["t"]) == n
-    assert ts["duration"]["fast"] <= ts["one_factor_per_path"]["fast"] * 2.25
+        # the written reference: the retimed waypoints' straight lines on the shared grid
+        np.testing.assert_allclose(got["reference"][b], waypoints.sample(
+            tp, path.points, DT, len(got["t"]) - 1), atol=1e-12)
+    # the fast first segment is slowed most, and the whole path less than by one factor
+    fast = ts["factors"]["fast"]
+    assert fast[0] == max(fast) > fast[-1]
+    assert ts["duration"]["fast"] < 0.9 * ts["one_factor_per_path"]["fast"] * 2.25
     assert ts["factors"]["easy"] == [1.0, 1.0]
     meta = json.loads((out / "metadata.json").read_text())
     assert meta["time_scale"] == ts

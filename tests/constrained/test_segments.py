@@ -77,6 +77,7 @@ def test_bad_input_names_the_argument():
         call(w=w[:1], t=t[:1])
 
 
+@pytest.mark.long  # the same checks through the CLI: tests/cli/test_time_scale.py (default)
 def test_fast_segment_alone_is_slowed():
     """One segment timed far faster than the limits allow, the others slow: the factors slow
     it (and the neighbour across its corner) more than the first, the total is shorter than
