@@ -5,7 +5,9 @@
 -- the plant protocol, the computed-torque and hydraulic arms, and :func:`rollout`;
 :mod:`~lqtjax.mjx.control` -- the paper's laws as sampled controllers of those plants;
 :mod:`~lqtjax.mjx.torque_limits` -- hard joint-torque limits through inverse dynamics along the
-plan (the constrained solver with per-step boxes).
+plan (the constrained solver with per-step boxes); :mod:`~lqtjax.mjx.ilqt` -- an arm driven by
+joint torques as a step function for ``lqt.ilqt`` (``mjx.step``), and its warm start by inverse
+dynamics of the computed-torque plan.
 
 May import: :mod:`lqtjax.core`, :mod:`lqtjax.plants`, :mod:`lqtjax.paths`,
 :mod:`lqtjax.constrained`, :mod:`lqtjax.laws`. Submodules load on first attribute access, so
@@ -14,7 +16,7 @@ May import: :mod:`lqtjax.core`, :mod:`lqtjax.plants`, :mod:`lqtjax.paths`,
 
 import importlib
 
-_SUBMODULES = ("control", "load", "models", "plants", "torque_limits")
+_SUBMODULES = ("control", "ilqt", "load", "models", "plants", "torque_limits")
 
 
 def __getattr__(name):
