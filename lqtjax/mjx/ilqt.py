@@ -14,13 +14,17 @@ torques, ``tau'P_tau tau``, ``tau = M(q) u + b``. The two optima coincide only w
 ``b`` are constant and ``P_tau = M^-T P M^-1`` (``experiments/ilqt_mjx.py`` measures how far
 apart they are on the 2-link arm).
 
-Example::
+Example (2-link arm, plan step 10 ms, the arm at its 1 ms; ``r (N+1, 2)`` joint positions)::
 
-    plant = mjx.plants.computed_torque_plant("two_link")
-    step = mjx.ilqt.torque_step(plant, period=0.01)            # build once: ilqt keys on it
-    sol0 = lqt.solve(mjx.control.tracking_system(plant), W_acc, r, 0.01, x0, method="discrete")
-    tau0 = mjx.ilqt.warm_start(plant, sol0.x, sol0.u)          # (N, nv)
-    sol = lqt.ilqt(step, W_tau, r, x0, tau0, output=mjx.ilqt.joint_output(plant))
+    from lqtjax.mjx import control as mc, ilqt as mi, plants as mp
+    plant = mp.computed_torque_plant("two_link")
+    step = mi.torque_step(plant, period=0.01)                  # build once: ilqt keys on it
+    x0 = jnp.concatenate([r[0], jnp.zeros(2)])
+    sol0 = lqt.solve(mc.tracking_system(plant), lqt.Weights(Q=1e5, P=1.0), r, 0.01, x0,
+                     method="discrete")                        # accelerations
+    tau0 = mi.warm_start(plant, sol0.x, sol0.u)                # (N, 2) torques
+    sol = lqt.ilqt(step, lqt.Weights(Q=0.01 * 1e5, P=0.01 * P_tau), r, x0, tau0,
+                   output=mi.joint_output(plant))   # P_tau (2, 2); sol.u: torques, sol.status
 """
 
 from __future__ import annotations
