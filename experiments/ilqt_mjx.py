@@ -123,12 +123,12 @@ def summary(m):
 
 def print_table(title, rows):
     print(f"\n{title}")
-    print(f"{'method':<22}{'e_rms mrad':>11}{'e_max mrad':>11}{'tau_rms N m':>18}"
+    print(f"{'method':<22}{'e_rms mrad':>11}{'e_max mrad':>11}{'tau_rms N m':>24}"
           f"{'max|tau|/lim':>13}{'sat %':>7}{'J_acc':>10}{'J_tau':>10}{'iters':>7}")
     for name, r in rows.items():
         t = " ".join(f"{v:.2f}" for v in r["tau_rms"])
         it = r.get("iterations", "")
-        print(f"{name:<22}{1e3 * r['e_rms']:>11.3f}{1e3 * r['e_max']:>11.3f}{t:>18}"
+        print(f"{name:<22}{1e3 * r['e_rms']:>11.3f}{1e3 * r['e_max']:>11.3f}{t:>24}"
               f"{r['ratio']:>13.2f}{100 * r['saturated']:>7.1f}{r['J_acc']:>10.4g}"
               f"{r['J_tau']:>10.4g}{it!s:>7}")
 
