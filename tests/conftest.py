@@ -76,8 +76,31 @@ def pytest_runtest_teardown(item, nextitem):
         gc.collect()
 
 
+# Seconds per file of a cold default run on 2 cores (the --junitxml of 2026-12-21, rounded),
+# for the order below only: pytest-xdist's --dist loadfile hands out whole files in collection
+# order, and the collection order is alphabetical, which put the largest file (tuning) last; one
+# worker then ran it alone at the end. Largest first (longest-processing-time scheduling) ends
+# both workers at about the same time. A file not listed counts as small; a stale figure only
+# costs balance, never a result.
+_FILE_SECONDS = {
+    "core/test_strategies.py": 70, "core/test_fuzz.py": 96, "tuning/test_tuning.py": 90,
+    "cli/test_cli.py": 86, "core/test_are_robust.py": 61, "core/test_plan.py": 60,
+    "mjx/test_mjx_plants.py": 43, "laws/test_laws.py": 42, "constrained/test_convergence.py": 36,
+    "mjx/test_mjx_lqt.py": 36, "paper/test_paper_claims.py": 35, "mjx/test_torque_limits.py": 27,
+    "core/test_decouple.py": 25, "cli/test_rest.py": 22, "core/test_solve_grad.py": 20,
+    "cli/test_time_scale.py": 20, "mjx/test_mjx_ilqt.py": 20, "core/test_ilqt.py": 20,
+}
+
+
+def _file_seconds(item) -> int:
+    path = str(item.path).replace(os.sep, "/")
+    return next((v for k, v in _FILE_SECONDS.items() if path.endswith("tests/" + k)), 0)
+
+
 def pytest_collection_modifyitems(config, items):
-    """``@pytest.mark.long`` tests run only with LQTJAX_LONG=1 (make test-long)."""
+    """The largest files first (see ``_FILE_SECONDS``); ``@pytest.mark.long`` tests run only
+    with LQTJAX_LONG=1 (make test-long)."""
+    items.sort(key=lambda item: -_file_seconds(item))  # stable: a file keeps its own order
     if os.environ.get("LQTJAX_LONG") == "1":
         return
     import pytest

@@ -309,7 +309,8 @@ sys.exit(cli.main(sys.argv[3:]))
 
 @pytest.mark.parametrize("name, code, message, where", [
     ("SIGINT", 130, "lqtjax generate: interrupted", "write"),
-    ("SIGTERM", 143, "lqtjax generate: terminated", "write"),
+    # each signal and each stage once by default: SIGTERM while writing in the long profile
+    pytest.param("SIGTERM", 143, "lqtjax generate: terminated", "write", marks=pytest.mark.long),
     ("SIGTERM", 143, "lqtjax generate: terminated", "rename"),
 ])
 def test_signal_during_write(tmp_path, old_out, name, code, message, where):
