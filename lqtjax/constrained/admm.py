@@ -12,7 +12,7 @@ import numpy as np
 from jax import Array, lax
 from jax.typing import ArrayLike
 
-from lqtjax.constrained import anderson, axes
+from lqtjax.constrained import anderson, axes, polish
 from lqtjax.constrained.factor import _costates, _factor, _lq, _Rows, _rows, row_curvatures
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
@@ -63,6 +63,7 @@ class _Iterate(NamedTuple):
     dual: Array
     aa: anderson.Memory
     scales: Array  # (2,) the primal and dual scales of the last check (see _check)
+    polished: Array  # () bool: the iterate is a verified polished solution (polish.py)
 
 
 def _admm_step(f, rows, alpha, ref, warm):
@@ -169,7 +170,7 @@ def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bo
         step = jnp.where(move, step, 0)
         rung = jnp.clip(new.rung + step, 0, f.rho.shape[0] - 1).astype(jnp.int32)
         aa = jax.tree.map(lambda a, b: jnp.where(rung != new.rung, a, b), anderson.reset(aa), aa)
-        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa, sc)
+        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa, sc, c.polished)
 
     N, n, m = r.shape[0] - 1, x0.shape[0], rows.Cu.shape[1]
     dtype = x0.dtype
@@ -177,21 +178,51 @@ def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bo
                     jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
                     jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype),
                     anderson.empty(max(s.anderson, 1), _pack(f, warm).shape[0], dtype),
-                    jnp.zeros((2,), dtype))
+                    jnp.zeros((2,), dtype), jnp.zeros((), bool))
     if s.unrolled:
         def body(c, _):
             new = outer(c)
             return jax.tree.map(lambda a, b: jnp.where(c.status < 0, b, a), c, new), None
 
         out, _ = lax.scan(body, init, None, length=-(-s.max_iter // s.check_every))
-    else:
+    elif not s.polish:
         out = lax.while_loop(lambda c: c.status < 0, outer, init)
+    else:
+        attempt = partial(_polished, f, rows, W, D, dt, s, r, ref, axis_name)
+
+        def round_(c: _Iterate) -> _Iterate:
+            # ADMM checks up to the next polishing point, then one polishing attempt (a round,
+            # not a lax.cond per check: under vmap a cond runs both branches on every check)
+            until = jnp.where(c.it < s.polish_start, s.polish_start, c.it + s.polish_every)
+            c = lax.while_loop(lambda d: (d.status < 0) & (d.it < until), outer, c)
+            return attempt(c)
+
+        out = lax.while_loop(lambda c: c.status < 0, round_, init)
     zt = out.x[:-1] @ rows.Cx.T + out.u @ rows.Cu.T
     ztN = rows.CN @ out.x[-1] - tgtN
     viol = jnp.maximum(
         _inf(jnp.maximum(jnp.maximum(rows.lo - zt, zt - rows.hi), 0.0)),
         _inf(jnp.maximum(jnp.maximum(rows.loN - ztN, ztN - rows.hiN), 0.0) * rows.relN))
     return out, viol
+
+
+def _polished(f, rows, W, D, dt, s: Settings, r, ref, axis_name, c: _Iterate) -> _Iterate:
+    """One polishing attempt (:mod:`lqtjax.constrained.polish`) on a running path: the
+    candidate replaces the iterate, ``SOLVED``, when it meets the stopping rule of
+    :func:`_check` (the same tolerances and scales, the path's with ``axis_name``); else the
+    iterate is returned unchanged."""
+    mid = s.rho_ladder // 2
+    unit, unitN = f.rho[mid] / s.rho, f.rhoN[mid] / s.rho
+    sigma = s.polish_sigma if c.x.dtype == jnp.float64 else min(s.polish_sigma, 1e3)
+    cand = polish.polish(f, rows, W, D, dt, ref, c.warm, unit, unitN, sigma, s.polish_refine,
+                         s.polish_passes)
+    share = None if axis_name is None else partial(_peers, c, axis_name)
+    prim, dual, st, _, sc = _check(f, rows, W, D, dt, s, r, cand.warm, cand.warm, cand.x,
+                                   cand.u, cand.zt, cand.ztN, share)
+    ok = (c.status < 0) & (st == SOLVED)
+    new = c._replace(warm=cand.warm, x=cand.x, u=cand.u, status=jnp.asarray(SOLVED, jnp.int32),
+                     prim=prim, dual=dual, scales=sc, polished=jnp.ones((), bool))
+    return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, c)
 
 
 def _peers(c: _Iterate, axis_name, scale_p, scale_d):
@@ -211,7 +242,7 @@ def _solution(out: _Iterate, viol, D, batch, scale) -> ConstrainedSolution:
         primal_residual=sh(out.prim), dual_residual=sh(out.dual), violation=sh(viol),
         feasible=sh(feasible), status=sh(out.status),
         warm=jax.tree.map(sh, out.warm), scale=sh(jnp.broadcast_to(scale, out.it.shape)),
-        reason=sh(reason))
+        reason=sh(reason), polished=sh(out.polished))
 
 
 def _bounds(rows: _Rows):

@@ -220,5 +220,6 @@ def merge(p: Plan, results):
     out = outs[0]._replace(
         warm=warm, x=col("x", lambda o: o, "states"), u=col("u", lambda o: o, "inputs"),
         it=worst([o.it for o in outs]), status=worst([o.status for o in outs]),
-        prim=worst([o.prim for o in outs]), dual=worst([o.dual for o in outs]), aa=None)
+        prim=worst([o.prim for o in outs]), dual=worst([o.dual for o in outs]), aa=None,
+        polished=worst([o.polished for o in outs]))
     return out, worst(list(viols))

@@ -115,6 +115,12 @@ class Settings(NamedTuple):
     rho_tolerance: float = 5.0
     adapt_every: int = 1
     anderson: int = 10
+    polish: bool = True
+    polish_start: int = 50
+    polish_every: int = 50
+    polish_sigma: float = 1e6
+    polish_refine: int = 3
+    polish_passes: int = 3
 
 
 DEFAULT_SETTINGS = Settings()
@@ -155,6 +161,9 @@ class ConstrainedSolution(NamedTuple):
         scale: ``(...,)`` time-scaling factor applied (1 unless from :func:`time_scale`); the
             samples are ``scale * dt`` apart.
         reason: ``(...,)`` int, :func:`verdict`'s reason (``FEASIBLE`` or the failed part).
+        polished: ``(...,)`` bool: the path stopped ``SOLVED`` on a polished solution
+            (:mod:`lqtjax.constrained.polish`; of a decoupled solve: on at least one axis),
+            not on an ADMM iterate.
     """
 
     x: Array
@@ -169,6 +178,7 @@ class ConstrainedSolution(NamedTuple):
     warm: WarmStart
     scale: Array
     reason: Array
+    polished: Array
 
 
 def verdict(status: ArrayLike, violation: ArrayLike, deviation: ArrayLike | None = None,
