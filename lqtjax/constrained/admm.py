@@ -213,7 +213,7 @@ def _polished(f, rows, W, D, dt, s: Settings, r, ref, axis_name, c: _Iterate) ->
     iterate is returned unchanged."""
     mid = s.rho_ladder // 2
     unit, unitN = f.rho[mid] / s.rho, f.rhoN[mid] / s.rho
-    sigma = s.polish_sigma if c.x.dtype == jnp.float64 else min(s.polish_sigma, 1e3)
+    sigma = min(s.polish_sigma, 0.03 / np.sqrt(np.finfo(c.x.dtype).eps))  # ~87 in float32
     cand = polish.polish(f, rows, W, D, dt, ref, c.warm, unit, unitN, sigma, s.polish_refine,
                          s.polish_passes)
     share = None if axis_name is None else partial(_peers, c, axis_name)

@@ -120,7 +120,7 @@ class Settings(NamedTuple):
     polish_every: int = 50
     polish_sigma: float = 1e6
     polish_refine: int = 3
-    polish_passes: int = 3
+    polish_passes: int = 10
 
 
 DEFAULT_SETTINGS = Settings()
@@ -253,6 +253,18 @@ def check_settings(settings: Settings) -> None:
         raise ValueError(f"settings.rho_step must be > 1, got {step!r}")
     if not settings.rho > 0:
         raise ValueError(f"settings.rho must be positive, got {settings.rho!r}")
+    ce = settings.check_every
+    for name in ("polish_start", "polish_every"):
+        v = getattr(settings, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < ce or v % ce:
+            raise ValueError(f"settings.{name} must be a positive multiple of check_every "
+                             f"({ce}), got {v!r}")
+    if not settings.polish_sigma > 0:
+        raise ValueError(f"settings.polish_sigma must be positive, got {settings.polish_sigma!r}")
+    for name, least in (("polish_passes", 1), ("polish_refine", 0)):
+        v = getattr(settings, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < least:
+            raise ValueError(f"settings.{name} must be an int >= {least}, got {v!r}")
 
 
 def cold_start(rows, B: int, N: int, dtype, settings: Settings = DEFAULT_SETTINGS,

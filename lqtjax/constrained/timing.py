@@ -14,6 +14,7 @@ from lqtjax.constrained.problem import (
     ConstrainedSolution,
     Limits,
     Settings,
+    check_settings,
     cold_start,
     verdict,
 )
@@ -54,6 +55,7 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
         raise ValueError(f"steps must be a non-negative int, got {steps!r}")
     if deviation not in ("time", "path"):
         raise ValueError(f"deviation must be 'time' or 'path', got {deviation!r}")
+    check_settings(settings)
     geometric = deviation == "path"
     term = arrival(system, reference, tol)
     pr = _prepare(system, weights, reference, dt, limits, x0, term)
