@@ -32,6 +32,18 @@ Convergence (issue 19):
 - Over-relaxation ``alpha = 1.6``; the OSQP stopping rule on the primal residual (bound-scaled)
   and the dual residual (the reduced gradient in u, relative to its largest term), both
   ``1e-4``, which float32 reaches (its rounding is about ``1e-7`` of those scales).
+- **Solution polishing** (OSQP's; :mod:`lqtjax.constrained.polish`). From iteration
+  ``polish_start`` (50) and then every ``polish_every`` (50) iterations, each running path
+  guesses its active set from the multipliers (``y > 0`` upper, ``y < 0`` lower), solves the
+  equality-constrained LQ problem on it (a per-path time-varying Riccati pass, the active rows
+  as penalties, the penalty's bias removed by multiplier refinement on the same factorisation),
+  corrects the set by primal-dual active-set passes until it repeats (at most
+  ``polish_passes``), and stops ``SOLVED`` with that solution only if it meets the same stopping
+  rule (``ConstrainedSolution.polished``); otherwise the ADMM goes on unchanged. An attempt is a
+  round of the loop, not a ``lax.cond`` per check (under ``vmap`` a cond runs both branches):
+  its cost is a few Riccati passes of ``N`` steps per path, once per ``polish_every``
+  iterations. On the families of ``experiments/limits_convergence.py`` it cut the median from
+  110-315 to 50-100 iterations and the 99th percentile from up to ~870 to a few hundred.
 
 **Per axis.** A problem that separates into axes (a chain of integrators per axis, diagonal
 weights, each limit and terminal row on one axis) is solved as one ADMM per axis, the axes as
@@ -56,7 +68,9 @@ Gradients: the ``while_loop`` solve is not reverse-differentiable. ``Settings(un
 runs the same iteration as a ``lax.scan`` of ``max_iter`` iterations (frozen per path once
 converged), differentiable in forward and reverse mode by unrolling: the gradient is that of the
 computed iterate, which tends to the derivative of the QP solution as the iterate converges
-(tested against finite differences of the converged solution).
+(tested against finite differences of the converged solution). The unrolled solve does not
+polish (``Settings.polish`` is ignored there): a polished solution's derivative would be that of
+a guessed active set, not of the iteration that is unrolled.
 """
 
 from lqtjax.constrained.admm import row_curvatures, solve_constrained

@@ -95,6 +95,20 @@ class Settings(NamedTuple):
             of the iteration's variable ``z + y/ρ``; 0 turns it off. It costs about
             ``2 anderson N c`` numbers per path and ``3 anderson N c`` flops an iteration.
 
+        polish: solution polishing (:mod:`lqtjax.constrained.polish`) in the ``while_loop``
+            solve (not with ``unrolled``): a path stops ``SOLVED`` on the solution of the
+            equality-constrained problem of its guessed active set when that meets the
+            stopping rule (``ConstrainedSolution.polished``).
+        polish_start, polish_every: iterations before the first attempt and between attempts
+            (multiples of ``check_every``).
+        polish_sigma: the penalty of the active rows, relative to each row's curvature
+            ``1 / (a_i' H^-1 a_i)``; capped at ``0.03 / sqrt(eps)`` of the dtype (about 90 in
+            float32, where a larger penalty costs the factorisation its precision).
+        polish_refine: multiplier updates on each factorisation (removing the penalty's bias
+            by about ``polish_sigma`` each).
+        polish_passes: at most this many factorisations per attempt (primal-dual active-set
+            corrections between them, until the set repeats).
+
     Defaults chosen on the families of ``experiments/limits_convergence.py``: over ρ in
     {0.1, 0.3, 1}, memory {5, 10, 20}, ``alpha`` {1.0, 1.6, 1.8}, ``check_every`` {5, 10}, the
     median and the largest iteration counts were lowest near these values.

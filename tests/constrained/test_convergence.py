@@ -41,6 +41,15 @@ def test_issue_paths_converge_at_default_settings(issue_solutions, dtype):
     assert float(np.max(sol.violation)) <= C.FEASIBLE_VIOLATION
 
 
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32], ids=["float64", "float32"])
+def test_issue_paths_median_iterations_with_polishing(issue_solutions, dtype):
+    """Iteration-count regression (issue 19's goal: median <= 100 at default settings): the
+    seeded issue family stops by the first or second polishing attempt."""
+    sol = issue_solutions[dtype][-1]
+    assert np.median(np.asarray(sol.iterations)) <= 100, sol.iterations
+    assert np.any(np.asarray(sol.polished)), sol.polished
+
+
 def test_issue_path_equals_the_dense_qp(issue_solutions):
     system, W, r, limits, sol = issue_solutions[jnp.float64]
     r0 = np.asarray(r[0])
@@ -174,6 +183,28 @@ def test_random_families_against_the_dense_qp(plant, axes, speed):
             _, u_qp = _dense_qp(sys64, W, rb, np.zeros(n), dt, lim64)
 
             tol = 1e-3 if dtype == jnp.float64 else 3e-3
+            if bool(sol.polished[b]) and dtype == jnp.float64:  # the optimum, to rounding
+                np.testing.assert_allclose(u[:-1], u_qp, atol=1e-6 * np.abs(u_qp).max())
             D = np.asarray(system.D, float)
             c_qp = _cost(u_qp, rb, D, Ad, Bd, dt, N)
             assert _cost(u[:-1], rb, D, Ad, Bd, dt, N) <= c_qp * (1 + tol) + 1e-9
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("plant,axes,speed", FAMILIES)
+def test_random_families_iteration_goals(plant, axes, speed):
+    """Issue 19's convergence goal at default settings on 16 seeded paths per family (N = 100,
+    the families of experiments/limits_convergence.py): median <= 100, 99th percentile <= 500,
+    no max_iter stop, in float64 and float32."""
+    for dtype in (jnp.float64, jnp.float32):
+        system = (lqt.systems.triple_integrator(axes, dtype=dtype) if plant == "triple"
+                  else lqt.systems.double_integrator(axes, dtype=dtype))
+        kw = dict(vmax=0.8, amax=3.0, **({"jmax": 20.0} if plant == "triple" else {}))
+        r = random_waypoint_paths(jax.random.PRNGKey(7 * axes + int(4 * speed)), 16, 5, axes,
+                                  0.01, 100, speed=speed * 0.8, extent=1.0, dtype=dtype)
+        sol = C.solve_constrained(system, lqt.Weights(Q=1e4, P=1.0), r, 0.01,
+                                  C.derivative_limits(system, **kw))
+        it = np.asarray(sol.iterations)
+        assert np.median(it) <= 100 and np.percentile(it, 99) <= 500, it
+        assert not np.any(np.asarray(sol.status) == C.MAX_ITER)
+        assert np.all(np.asarray(sol.feasible) == (np.asarray(sol.status) == C.SOLVED))
