@@ -16,9 +16,16 @@ from lqtjax.constrained import admm, polish
 EARLY = C.Settings(polish_start=10, polish_every=10)  # attempts from the first check on
 
 
-def _internals(system, W, ref, dt, limits, settings=C.DEFAULT_SETTINGS):
+def _terminal(target, tol):
+    """A terminal row on the position, ``|x_N[0] - target| <= tol`` (one shape for every test
+    here: one compile)."""
+    return C.Terminal(jnp.array([[1.0, 0.0]]), jnp.array([target]), jnp.array([-tol]),
+                      jnp.array([tol]))
+
+
+def _internals(system, W, ref, dt, limits, terminal, settings=C.DEFAULT_SETTINGS):
     """One path's ADMM data (the shared factor, rows, linear terms) as _path_solve sees it."""
-    pr = admm._prepare(system, W, ref[None], dt, limits, None, None)
+    pr = admm._prepare(system, W, ref[None], dt, limits, None, terminal)
     return _arrays(pr[:6], jnp.asarray(dt, pr.dtype), settings)
 
 
@@ -49,21 +56,23 @@ def _polish_and_check(data, warm, passes):
 @pytest.fixture(scope="module")
 def sine():
     system, W, ref, dt, limits = _sine_case()
-    x, u = _dense_qp(system, W, np.asarray(ref), np.zeros(2), dt, limits)
-    sol = C.solve_constrained(system, W, ref, dt, limits, settings=EARLY)
-    return system, W, ref, dt, limits, x, u, sol
+    term = _terminal(float(ref[-1, 0]), 1.0)  # loose: inactive at the optimum
+    x, u = _dense_qp(system, W, np.asarray(ref), np.zeros(2), dt, limits, term)
+    sol = C.solve_constrained(system, W, ref, dt, limits, terminal=term, settings=EARLY)
+    return system, W, ref, dt, limits, x, u, sol, term
 
 
 def test_polished_solution_equals_the_dense_qp(sine):
     """Polished at the first attempt, the path is the QP optimum to rounding (the ADMM iterate
     at the default tolerances is only within about 1e-3 of it)."""
-    system, W, ref, dt, limits, x, u, sol = sine
+    system, W, ref, dt, limits, x, u, sol, term = sine
     assert bool(sol.polished) and int(sol.status) == C.SOLVED and bool(sol.feasible)
     np.testing.assert_allclose(sol.u[:-1], u, atol=1e-7 * np.abs(u).max())
     np.testing.assert_allclose(sol.x, x, atol=1e-7 * np.abs(x).max())
     assert float(sol.violation) <= 1e-9
     # the polished (z, y) warm-starts the ADMM: it stops at its first check, by its own test
-    again = C.solve_constrained(system, W, ref, dt, limits, warm_start=sol.warm, settings=EARLY)
+    again = C.solve_constrained(system, W, ref, dt, limits, terminal=term, warm_start=sol.warm,
+                                settings=EARLY)
     assert int(again.iterations) == EARLY.check_every and int(again.status) == C.SOLVED
     assert not bool(again.polished)
     np.testing.assert_allclose(again.u[:-1], u, atol=1e-6 * np.abs(u).max())
@@ -73,9 +82,9 @@ def test_a_wrong_active_set_is_rejected(sine):
     """From the optimum's multipliers one polish pass verifies; with a row marked active that
     is inactive at the optimum (and no active-set correction) the candidate fails the stopping
     rule; the active-set passes correct it back to the optimum."""
-    system, W, ref, dt, limits, x, u, sol = sine
+    system, W, ref, dt, limits, x, u, sol, term = sine
     w = jax.tree.map(lambda a: a[None][0], sol.warm)  # the polished optimum's (z, y)
-    data = _internals(system, W, ref, dt, limits)
+    data = _internals(system, W, ref, dt, limits, term)
     cand, st = _polish_and_check(data, w, passes=1)
     assert int(st) == C.SOLVED
     np.testing.assert_allclose(cand.u, u, atol=1e-7 * np.abs(u).max())
@@ -96,9 +105,8 @@ def test_a_wrong_active_set_is_rejected(sine):
 def test_polishing_keeps_an_infeasible_path_infeasible(sine):
     """A terminal row that cannot be met (x_N = 10 at |v| <= 0.5 in 1.4 s): the certificate
     stops it PRIMAL_INFEASIBLE, never polished, never feasible."""
-    system, W, ref, dt, limits, _, _, _ = sine
-    term = C.Terminal(jnp.array([[1.0, 0.0]]), jnp.array([10.0]), jnp.array([-1e-3]),
-                      jnp.array([1e-3]))
+    system, W, ref, dt, limits = sine[:5]
+    term = _terminal(10.0, 1e-3)
     sol = C.solve_constrained(system, W, ref, dt, limits, terminal=term, settings=EARLY)
     assert int(sol.status) == C.PRIMAL_INFEASIBLE and not bool(sol.feasible)
     assert not bool(sol.polished) and int(sol.reason) == C.INFEASIBLE
