@@ -42,8 +42,11 @@ Convergence (issue 19):
   rule (``ConstrainedSolution.polished``); otherwise the ADMM goes on unchanged. An attempt is a
   round of the loop, not a ``lax.cond`` per check (under ``vmap`` a cond runs both branches):
   its cost is a few Riccati passes of ``N`` steps per path, once per ``polish_every``
-  iterations. On the families of ``experiments/limits_convergence.py`` it cut the median from
-  110-315 to 50-100 iterations and the 99th percentile from up to ~870 to a few hundred.
+  iterations. On the families of ``experiments/limits_convergence.py`` measured (38: N = 100
+  and, for 2 axes of the double integrator, 1000) the largest median fell from 385 to 100
+  iterations and the largest 99th percentile from 2996 to 454 (float64) and from 4260 to 1476
+  (float32: two families above 500, where the active-set passes do not settle and the ADMM
+  finishes); ~95 % of the paths stop polished (``experiments/README.md``).
 
 **Per axis.** A problem that separates into axes (a chain of integrators per axis, diagonal
 weights, each limit and terminal row on one axis) is solved as one ADMM per axis, the axes as
