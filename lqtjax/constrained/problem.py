@@ -95,6 +95,20 @@ class Settings(NamedTuple):
             of the iteration's variable ``z + y/ρ``; 0 turns it off. It costs about
             ``2 anderson N c`` numbers per path and ``3 anderson N c`` flops an iteration.
 
+        polish: solution polishing (:mod:`lqtjax.constrained.polish`) in the ``while_loop``
+            solve (not with ``unrolled``): a path stops ``SOLVED`` on the solution of the
+            equality-constrained problem of its guessed active set when that meets the
+            stopping rule (``ConstrainedSolution.polished``).
+        polish_start, polish_every: iterations before the first attempt and between attempts
+            (multiples of ``check_every``).
+        polish_sigma: the penalty of the active rows, relative to each row's curvature
+            ``1 / (a_i' H^-1 a_i)``; capped at ``0.03 / sqrt(eps)`` of the dtype (about 90 in
+            float32, where a larger penalty costs the factorisation its precision).
+        polish_refine: multiplier updates on each factorisation (removing the penalty's bias
+            by about ``polish_sigma`` each).
+        polish_passes: at most this many factorisations per attempt (primal-dual active-set
+            corrections between them, until the set repeats).
+
     Defaults chosen on the families of ``experiments/limits_convergence.py``: over ρ in
     {0.1, 0.3, 1}, memory {5, 10, 20}, ``alpha`` {1.0, 1.6, 1.8}, ``check_every`` {5, 10}, the
     median and the largest iteration counts were lowest near these values.
@@ -115,6 +129,12 @@ class Settings(NamedTuple):
     rho_tolerance: float = 5.0
     adapt_every: int = 1
     anderson: int = 10
+    polish: bool = True
+    polish_start: int = 50
+    polish_every: int = 50
+    polish_sigma: float = 1e6
+    polish_refine: int = 3
+    polish_passes: int = 10
 
 
 DEFAULT_SETTINGS = Settings()
@@ -155,6 +175,9 @@ class ConstrainedSolution(NamedTuple):
         scale: ``(...,)`` time-scaling factor applied (1 unless from :func:`time_scale`); the
             samples are ``scale * dt`` apart.
         reason: ``(...,)`` int, :func:`verdict`'s reason (``FEASIBLE`` or the failed part).
+        polished: ``(...,)`` bool: the path stopped ``SOLVED`` on a polished solution
+            (:mod:`lqtjax.constrained.polish`; of a decoupled solve: on at least one axis),
+            not on an ADMM iterate.
     """
 
     x: Array
@@ -169,6 +192,7 @@ class ConstrainedSolution(NamedTuple):
     warm: WarmStart
     scale: Array
     reason: Array
+    polished: Array
 
 
 def verdict(status: ArrayLike, violation: ArrayLike, deviation: ArrayLike | None = None,
@@ -243,6 +267,18 @@ def check_settings(settings: Settings) -> None:
         raise ValueError(f"settings.rho_step must be > 1, got {step!r}")
     if not settings.rho > 0:
         raise ValueError(f"settings.rho must be positive, got {settings.rho!r}")
+    ce = settings.check_every
+    for name in ("polish_start", "polish_every"):
+        v = getattr(settings, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < ce or v % ce:
+            raise ValueError(f"settings.{name} must be a positive multiple of check_every "
+                             f"({ce}), got {v!r}")
+    if not settings.polish_sigma > 0:
+        raise ValueError(f"settings.polish_sigma must be positive, got {settings.polish_sigma!r}")
+    for name, least in (("polish_passes", 1), ("polish_refine", 0)):
+        v = getattr(settings, name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < least:
+            raise ValueError(f"settings.{name} must be an int >= {least}, got {v!r}")
 
 
 def cold_start(rows, B: int, N: int, dtype, settings: Settings = DEFAULT_SETTINGS,
