@@ -129,6 +129,19 @@ def row_curvatures(system: LinearSystem, W: Weights, rows: _Rows, dt, N: int):
     return jax.vmap(stage)(rows.Cx, rows.Cu), jax.vmap(final)(rows.CN)
 
 
+def _riccati_step(Ad, Bd, Qx, Ru, Nxu, Pk1):
+    """One step of the w-step's Riccati pass with cross term ``Nxu (n, m)``: ``(P_k, (K_k
+    (m, n), Hinv_k (m, m)))`` from ``P_{k+1} (n, n)`` (shared by :func:`_factor` and the
+    per-path passes of :mod:`lqtjax.constrained.polish`)."""
+    BP = Bd.T @ Pk1
+    H = Ru + BP @ Bd
+    Hux = Nxu.T + BP @ Ad
+    Hinv = jnp.linalg.inv(0.5 * (H + H.T))
+    K = -Hinv @ Hux
+    Pk = Qx + Ad.T @ Pk1 @ Ad + Hux.T @ K
+    return 0.5 * (Pk + Pk.T), (K, Hinv)
+
+
 def _factor(system: LinearSystem, W: Weights, rows: _Rows, rho, rhoN, dt, N: int) -> _Factor:
     """Riccati passes of the w-step for the steps ``rho (L, c)``, ``rhoN (L, c_N)``: one reverse
     ``lax.scan`` over N steps (time-invariant data), vmapped over the L rungs."""
@@ -142,13 +155,7 @@ def _factor(system: LinearSystem, W: Weights, rows: _Rows, rho, rhoN, dt, N: int
         PN = D.T @ W.S @ D + rows.CN.T @ (rhoN[:, None] * rows.CN)
 
         def step(Pk1, _):
-            BP = Bd.T @ Pk1
-            H = Ru + BP @ Bd
-            Hux = Nxu.T + BP @ Ad
-            Hinv = jnp.linalg.inv(0.5 * (H + H.T))
-            K = -Hinv @ Hux
-            Pk = Qx + Ad.T @ Pk1 @ Ad + Hux.T @ K
-            return 0.5 * (Pk + Pk.T), (K, Hinv)
+            return _riccati_step(Ad, Bd, Qx, Ru, Nxu, Pk1)
 
         return lax.scan(step, PN, None, length=N, reverse=True)[1]
 

@@ -32,7 +32,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array, lax
 
-from lqtjax.constrained.factor import _Factor, _lq
+from lqtjax.constrained.factor import _Factor, _lq, _riccati_step
 from lqtjax.constrained.problem import WarmStart
 
 
@@ -60,13 +60,7 @@ def _factor_tv(f: _Factor, W, D, rows, dt, s: Array, sN: Array):
         Qx = Q0 + rows.Cx.T @ (s_k[:, None] * rows.Cx)
         Ru = R0 + rows.Cu.T @ (s_k[:, None] * rows.Cu)
         Nxu = rows.Cx.T @ (s_k[:, None] * rows.Cu)
-        BP = Bd.T @ Pk1
-        H = Ru + BP @ Bd
-        Hux = Nxu.T + BP @ Ad
-        Hinv = jnp.linalg.inv(0.5 * (H + H.T))
-        K = -Hinv @ Hux
-        Pk = Qx + Ad.T @ Pk1 @ Ad + Hux.T @ K
-        return 0.5 * (Pk + Pk.T), (K, Hinv)
+        return _riccati_step(Ad, Bd, Qx, Ru, Nxu, Pk1)
 
     K, Hinv = lax.scan(step, PN, s, reverse=True)[1]
     return K[:, None], Hinv[:, None]
