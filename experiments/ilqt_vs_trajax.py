@@ -11,10 +11,13 @@ The same cost for both: ``1/2 sum_{k<N} (e_k'Q e_k + u_k'P u_k) + 1/2 e_N'S e_N`
 ``cost(x, u, t)``, with its terminal term at t = N). ``lqt.ilqt`` runs with its default settings;
 trajax's ``ilqr`` with ``grad_norm_threshold = 1e-8`` (default 1e-4 stops early), ``maxiter =
 100``, the rest at its defaults. B paths in one call: ``lqt.ilqt`` batches internally, trajax
-under ``jax.jit(jax.vmap(...))``. Per row: the compile (first call less the median), the median
-wall time of ``--repeats`` calls, the mean and max iterations, time per path, time per
-iteration (wall / max iterations: a batch iterates until its slowest path), the mean final cost
-and the largest relative cost difference to the other solver, path by path.
+under ``jax.jit(jax.vmap(...))``. The solvers of one problem and B are called in turn,
+``--repeats`` rounds after their first (compiling) calls, so that the shared machine's changing
+load falls on each alike. Per row: the compile (first call less the median), the median wall
+time of the ``--repeats`` calls (their minimum too in the JSON), the mean and max iterations,
+time per path, time per iteration (wall / max iterations: a batch iterates until its slowest
+path), the mean final cost and the largest relative cost difference to the other solver,
+path by path.
 
 trajax is not on PyPI under that name (PyPI's ``trajax`` is another project): install the
 ``bench-peers`` extra (google/trajax from its source, pyproject.toml) or put its source on
@@ -25,8 +28,11 @@ Usage::
 
     PYTHONPATH=.:/path/to/trajax-src python experiments/ilqt_vs_trajax.py \\
         [--out results/ilqt_vs_trajax.json] [--batches 1,256] [--repeats 3] [--quick]
+        [--vmap-rows]
 
-``--quick``: B = 1 and 4, one repeat (for testing).
+``--quick``: B = 1 and 4, one repeat (for testing). ``--vmap-rows``: also ``lqt.ilqt`` of one
+path ``jax.vmap``-ed over the batch (``jax.jit(jax.vmap(...))``, the batch-first layout that
+``lqt.ilqt`` used for a batch before its batched iteration), to compare the two in one run.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
+import time
 from pathlib import Path
 
 import jax
@@ -43,7 +50,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-from bench_solve import machine_info, run_times  # noqa: E402
+from bench_solve import machine_info  # noqa: E402
 
 import lqtjax as lqt  # noqa: E402
 from lqtjax.files.atomic import save_json  # noqa: E402
@@ -79,14 +86,26 @@ def arm(B, rng):
 PROBLEMS = {"pendulum": (pendulum, 1), "arm": (arm, 2)}
 
 
-def run_ilqt(step, W, r, x0, m, repeats):
+def ilqt_solve(step, W, r, x0, m, vmapped=False):
+    """``(solve, read)``: a call of ``lqt.ilqt`` on the batch, and ``read(out) -> (iterations,
+    cost, all converged)``."""
     u0 = jnp.zeros((N, m))
-    first, runs, sol = run_times(lambda: lqt.ilqt(step, W, r, x0, u0), repeats)
-    ok = np.asarray(sol.status) == lqt.core.ilqt.CONVERGED
-    return first, runs, np.asarray(sol.iterations), np.asarray(sol.cost), bool(ok.all())
+    if vmapped:  # one path per call, vmap-ed: the batch-first layout of lqtjax <= issue 21.3
+        one = jax.jit(jax.vmap(lambda r, x0: lqt.ilqt(step, W, r, x0, u0)))
+        r, x0 = jnp.asarray(r), jnp.asarray(x0)
+        solve = lambda: one(r, x0)  # noqa: E731
+    else:
+        solve = lambda: lqt.ilqt(step, W, r, x0, u0)  # noqa: E731
+
+    def read(sol):
+        ok = np.asarray(sol.status) == lqt.core.ilqt.CONVERGED
+        return np.asarray(sol.iterations), np.asarray(sol.cost), bool(ok.all())
+
+    return solve, read
 
 
-def run_trajax(step, W, r, x0, m, repeats):
+def trajax_solve(step, W, r, x0, m):
+    """As :func:`ilqt_solve` for trajax's ``ilqr`` under ``jax.jit(jax.vmap(...))``."""
     Q, P, S = (jnp.asarray(a) for a in (W.Q, W.P * np.eye(m), W.S))
 
     def solve(r, x0):
@@ -99,14 +118,32 @@ def run_trajax(step, W, r, x0, m, repeats):
         return out[2], out[6]  # obj, iteration
 
     fn = jax.jit(jax.vmap(solve))
-    first, runs, (obj, its) = run_times(lambda: fn(jnp.asarray(r), jnp.asarray(x0)), repeats)
-    return first, runs, np.asarray(its), np.asarray(obj), True
+    r, x0 = jnp.asarray(r), jnp.asarray(x0)
+    return (lambda: fn(r, x0)), (lambda out: (np.asarray(out[1]), np.asarray(out[0]), True))
+
+
+def in_turn(solves: dict, repeats: int) -> dict:
+    """``{name: (first_s, runs_s, out)}``: each solve's first call (it compiles), then
+    ``repeats`` rounds that call every solve once in turn, each call waited for, so that a
+    change in the shared machine's load falls on all of them alike."""
+    first, runs, outs = {}, {k: [] for k in solves}, {}
+    for k, fn in solves.items():
+        start = time.perf_counter()
+        outs[k] = jax.block_until_ready(fn())
+        first[k] = time.perf_counter() - start
+    for _ in range(repeats):
+        for k, fn in solves.items():
+            outs[k] = None
+            start = time.perf_counter()
+            outs[k] = jax.block_until_ready(fn())
+            runs[k].append(time.perf_counter() - start)
+    return {k: (first[k], runs[k], outs[k]) for k in solves}
 
 
 def row(name, solver, B, first, runs, its, cost, ok):
     wall = statistics.median(runs)
     return {"problem": name, "solver": solver, "B": B, "compile_s": first - wall,
-            "wall_s": wall, "per_path_ms": 1e3 * wall / B,
+            "wall_s": wall, "wall_min_s": min(runs), "per_path_ms": 1e3 * wall / B,
             "per_iteration_ms": 1e3 * wall / max(int(its.max()), 1),
             "iterations_mean": float(its.mean()), "iterations_max": int(its.max()),
             "cost_mean": float(cost.mean()), "all_converged": ok, "_cost": cost}
@@ -118,6 +155,9 @@ def main(argv=None):
     ap.add_argument("--batches", default="1,256")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--vmap-rows", action="store_true",
+                    help="also time lqt.ilqt vmap-ed over single paths (the batch-first layout "
+                         "before the batched iteration) at B > 1")
     args = ap.parse_args(argv)
     batches = [1, 4] if args.quick else [int(b) for b in args.batches.split(",")]
     repeats = 1 if args.quick else args.repeats
@@ -128,19 +168,35 @@ def main(argv=None):
     for name, (make, m) in PROBLEMS.items():
         for B in batches:
             step, W, r, x0 = make(B, np.random.default_rng(B))
-            mine = row(name, "lqt.ilqt", B, *run_ilqt(step, W, r, x0, m, repeats))
-            rows.append(mine)
+            solvers = {"lqt.ilqt": ilqt_solve(step, W, r, x0, m)}
+            if args.vmap_rows and B > 1:
+                solvers["lqt.ilqt vmap"] = ilqt_solve(step, W, r, x0, m, vmapped=True)
             if trajax_opt is not None:
-                peer = row(name, "trajax.ilqr", B, *run_trajax(step, W, r, x0, m, repeats))
-                rel = float(np.max(np.abs(mine["_cost"] - peer["_cost"]) / peer["_cost"]))
-                mine["max_rel_cost_diff"] = peer["max_rel_cost_diff"] = rel
-                mine["lqt_lower_cost_paths"] = int(np.sum(mine["_cost"] < peer["_cost"]))
-                mine["speedup_per_path"] = peer["wall_s"] / mine["wall_s"]
-                rows.append(peer)
+                solvers["trajax.ilqr"] = trajax_solve(step, W, r, x0, m)
+            timed = in_turn({k: v[0] for k, v in solvers.items()}, repeats)
+            got = {k: row(name, k, B, first, runs, *solvers[k][1](out))
+                   for k, (first, runs, out) in timed.items()}
+            mine, peer = got["lqt.ilqt"], got.get("trajax.ilqr")
+            if "lqt.ilqt vmap" in got:
+                old = got["lqt.ilqt vmap"]
+                old["max_rel_cost_diff_to_batched"] = float(
+                    np.max(np.abs(old["_cost"] - mine["_cost"]) / mine["_cost"]))
+                mine["speedup_over_vmap"] = old["wall_s"] / mine["wall_s"]
+            for mi in got.values():
+                if peer is not None and mi is not peer:
+                    mi["max_rel_cost_diff"] = float(
+                        np.max(np.abs(mi["_cost"] - peer["_cost"]) / peer["_cost"]))
+                    mi["lqt_lower_cost_paths"] = int(np.sum(mi["_cost"] < peer["_cost"]))
+                    mi["speedup_per_path"] = peer["wall_s"] / mi["wall_s"]
+                    mi["speedup_per_path_min"] = peer["wall_min_s"] / mi["wall_min_s"]
+                rows.append(mi)
+            if peer is not None:
+                peer["max_rel_cost_diff"] = mine["max_rel_cost_diff"]
     for r in rows:
         r.pop("_cost")
     cols = ("problem", "solver", "B", "iterations_mean", "iterations_max", "per_iteration_ms",
-            "per_path_ms", "wall_s", "compile_s", "cost_mean", "max_rel_cost_diff")
+            "per_path_ms", "wall_s", "compile_s", "cost_mean", "max_rel_cost_diff",
+            "speedup_per_path")
     print(" | ".join(cols))
     for r in rows:
         print(" | ".join(f"{r.get(c, '-'):.4g}" if isinstance(r.get(c), float) else

@@ -42,9 +42,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from lqtjax.core import ilqt_batch as bt
 from lqtjax.core import ilqt_checks as ck
 from lqtjax.core import ilqt_implicit as imp
 from lqtjax.core import ilqt_steps as st
@@ -206,6 +208,23 @@ def _one(f, g, settings, prob, u_init) -> ILQTSolution:
                         cost=st.cost(g, prob, x, u), iterations=iterations, status=status)
 
 
+def _path_bwd(f, g, settings, prob, u, u_bar):
+    """One path's cotangent of ``prob`` (:func:`_optimum_bwd`), for the batch's reverse mode."""
+    return _optimum_bwd(f, g, settings, (prob, u), (u_bar,))[0]
+
+
+def _many(f, g, settings, prob, axes, u_init) -> ILQTSolution:
+    """:func:`_one` of a batch, ``prob``'s arrays batch-first ``(L, ...)`` along ``axes``,
+    ``u_init (L, N, m)``: iterated with the batch last (:mod:`lqtjax.core.ilqt_batch`)."""
+    rtol, step_tol, _ = _tolerances(settings, u_init.dtype)
+    bwd = functools.partial(_path_bwd, f, g, settings)
+    u, (K, iterations, status) = bt.optimum(f, g, settings, rtol, step_tol, axes, bwd, prob,
+                                            u_init)
+    x, y, cost = bt.trajectory(f, g, bt.lanes_problem(prob, axes, u.shape[0]), bt.to_lanes(u, 0))
+    return ILQTSolution(x=bt.from_lanes(x), u=u, y=bt.from_lanes(y), K=jax.lax.stop_gradient(K),
+                        cost=cost, iterations=iterations, status=status)
+
+
 def _weights(weights, N, m, p, dtype):
     """``Q (..., N, p, p)``, ``P (..., N, m, m)``, ``S_N (..., p, p)`` (Q_N joins S)."""
     Q, P, S = weights
@@ -266,8 +285,8 @@ def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D):
     names = ("Q", "P", "S_N", "r", "u_ref", "x0")
     prob = st.Problem(*(flat[k][0] for k in names), D, tuple(params))
     axes = st.Problem(*(flat[k][1] for k in names), None, None)
-    sol = jax.vmap(functools.partial(_one, f, g, settings), in_axes=(axes, flat["u_init"][1]))(
-        prob, flat["u_init"][0])
+    L = int(np.prod(batch))
+    sol = _many(f, g, settings, prob, axes, jnp.broadcast_to(flat["u_init"][0], (L, N, m)))
     return jax.tree.map(lambda a: a.reshape((*batch, *a.shape[1:])), sol)
 
 
