@@ -47,11 +47,16 @@ def _assert_same(batch, ref, tol=1e-12):
         assert _rel(getattr(batch, name), getattr(ref, name)) < tol, name
 
 
-@pytest.mark.parametrize("case", ["pendulum", "tip_output", "arm_weights_per_path"])
+@pytest.mark.parametrize("case", ["pendulum", "tip_output",
+                                  pytest.param("arm_weights_per_path", marks=pytest.mark.long)])
 def test_batch_last_equals_vmapped_per_path(case):
+    """Random references, x0 and u_init; the pendulum's batch has a NaN path (NON_FINITE, the
+    others unaffected)."""
     rng = np.random.default_rng(21)
     W, r, x0, u0 = pendulum_batch(rng)
     step, kw = PEND, {}
+    if case == "pendulum":
+        r[3, 5, 1] = np.nan
     if case == "tip_output":
         r = np.stack([np.sin(r[..., 0]), -np.cos(r[..., 0])], -1)
         W, kw = lqt.Weights(Q=10.0, P=0.01, S=100.0), {"output": tip}
@@ -70,11 +75,16 @@ def test_batch_last_equals_vmapped_per_path(case):
     else:
         sol = lqt.ilqt(step, W, r, x0, u0, **kw)
         ref = _vmapped(step, W, r, x0, u0, **kw)
-    np.testing.assert_array_equal(sol.status, I.CONVERGED)
+    want = np.where(np.isnan(r).any(axis=(1, 2)), I.NON_FINITE, I.CONVERGED)
+    np.testing.assert_array_equal(sol.status, want)
     assert len(set(np.asarray(sol.iterations).tolist())) > 1  # paths stop on their own
-    _assert_same(sol, ref)
+    ok = want == I.CONVERGED
+    _assert_same(jax.tree.map(lambda a: a[ok], sol), jax.tree.map(lambda a: a[ok], ref))
+    np.testing.assert_array_equal(sol.iterations, ref.iterations)
+    np.testing.assert_array_equal(sol.status, ref.status)
 
 
+@pytest.mark.long
 def test_statuses_per_path_and_max_iter():
     """A NaN path, a path that stops at max_iter and converged ones in one batch: each path's
     status and iterations as the per-path iteration gives them."""
@@ -90,38 +100,43 @@ def test_statuses_per_path_and_max_iter():
     assert _rel(sol.u[ok], ref.u[ok]) < 1e-12
 
 
-def test_lane_passes_equal_one_problem_passes():
+def _passes_one(A, B, W, P, c, w, u_ref, h_N, x0, R_N):
+    g = tp.riccati_pass(A, B, W, P, R_N)
+    h, k = tp.affine_pass(A, B, c, w, P, u_ref, g, h_N)
+    return g.R, g.K, h, k, *tp.forward_pass(A, B, c, g.K, k, x0)
+
+
+def _passes_lanes(A, B, W, P, c, w, u_ref, h_N, x0, R_N):
+    """The batch moved last; R_N shared by the lanes (a lane axis of 1)."""
+    A, B, W, P, c, w, u_ref, h_N, x0 = (jnp.moveaxis(v, 0, -1)
+                                         for v in (A, B, W, P, c, w, u_ref, h_N, x0))
+    g = tp.riccati_pass(A, B, W, P, R_N[..., None], tp.LANES)
+    h, k = tp.affine_pass(A, B, c, w, P, u_ref, g, h_N, tp.LANES)
+    out = (g.R, g.K, h, k, *tp.forward_pass(A, B, c, g.K, k, x0, tp.LANES))
+    return [jnp.moveaxis(v, -1, 0) for v in out]
+
+
+@pytest.mark.parametrize("n, m", [(4, 2), pytest.param(2, 9, marks=pytest.mark.long)])
+def test_lane_passes_equal_one_problem_passes(n, m):
     """riccati/affine/forward passes in LANES (L problems, the batch last) against the ONE
-    layout vmap-ed; an m > 8 control takes the library solve."""
+    layout vmap-ed; m > 8 takes the library solve."""
     rng = np.random.default_rng(0)
-    for n, m in ((4, 2), (3, 9)):
-        L = 6
-        A = np.eye(n) + 0.1 * rng.standard_normal((L, N, n, n))
-        Bm = rng.standard_normal((L, N, n, m))
-        W = np.einsum("lkij,lkhj->lkih", *(2 * [rng.standard_normal((L, N, n, n))]))
-        P = np.broadcast_to(np.eye(m) + 0.1 * np.ones((m, m)), (L, N, m, m))
-        R_N, c, w = np.eye(n), rng.standard_normal((L, N, n)), rng.standard_normal((L, N, n))
-        u_ref, h_N, x0 = (rng.standard_normal(s) for s in ((L, N, m), (L, n), (L, n)))
-
-        def one(A, B, W, P, c, w, u_ref, h_N, x0):
-            g = tp.riccati_pass(A, B, W, P, R_N)
-            h, k = tp.affine_pass(A, B, c, w, P, u_ref, g, h_N)
-            return g.R, g.K, h, k, *tp.forward_pass(A, B, c, g.K, k, x0)
-
-        def lanes(A, B, W, P, c, w, u_ref, h_N, x0):
-            a = [jnp.moveaxis(v, 0, -1) for v in (A, B, W, P, c, w, u_ref, h_N, x0)]
-            A, B, W, P, c, w, u_ref, h_N, x0 = a
-            g = tp.riccati_pass(A, B, W, P, R_N[..., None], tp.LANES)
-            h, k = tp.affine_pass(A, B, c, w, P, u_ref, g, h_N, tp.LANES)
-            out = (g.R, g.K, h, k, *tp.forward_pass(A, B, c, g.K, k, x0, tp.LANES))
-            return [jnp.moveaxis(v, -1, 0) for v in out]
-
-        args = (A, Bm, W, P, c, w, u_ref, h_N, x0)
-        for name, a, b in zip("R K h k x u".split(), jax.jit(lanes)(*args),
-                              jax.jit(jax.vmap(one))(*args), strict=True):
-            assert _rel(a, b) < 1e-12, (n, m, name)
+    L = 6
+    A = np.eye(n) + 0.1 * rng.standard_normal((L, N, n, n))
+    Bm = rng.standard_normal((L, N, n, m))
+    G = rng.standard_normal((L, N, n, n))
+    W = np.einsum("lkij,lkhj->lkih", G, G)
+    P = np.broadcast_to(np.eye(m) + 0.1 * np.ones((m, m)), (L, N, m, m))
+    c, w = rng.standard_normal((L, N, n)), rng.standard_normal((L, N, n))
+    u_ref, h_N, x0 = (rng.standard_normal(s) for s in ((L, N, m), (L, n), (L, n)))
+    args = (A, Bm, W, P, c, w, u_ref, h_N, x0)
+    got = jax.jit(_passes_lanes)(*args, np.eye(n))
+    want = jax.jit(jax.vmap(_passes_one, in_axes=(*[0] * 9, None)))(*args, np.eye(n))
+    for name, a, b in zip("R K h k x u".split(), got, want, strict=True):
+        assert _rel(a, b) < 1e-12, name
 
 
+@pytest.mark.long
 def test_gradient_of_a_batch_matches_vmap_and_central_differences():
     """The reverse mode of a batch (the per-path implicit gradient vmap-ed; a weight shared by
     the paths gets the sum of their cotangents) equals that of the vmap-ed per-path solve, and
