@@ -11,13 +11,15 @@ The same cost for both: ``1/2 sum_{k<N} (e_k'Q e_k + u_k'P u_k) + 1/2 e_N'S e_N`
 ``cost(x, u, t)``, with its terminal term at t = N). ``lqt.ilqt`` runs with its default settings;
 trajax's ``ilqr`` with ``grad_norm_threshold = 1e-8`` (default 1e-4 stops early), ``maxiter =
 100``, the rest at its defaults. B paths in one call: ``lqt.ilqt`` batches internally, trajax
-under ``jax.jit(jax.vmap(...))``. The solvers of one problem and B are called in turn,
-``--repeats`` rounds after their first (compiling) calls, so that the shared machine's changing
-load falls on each alike. Per row: the compile (first call less the median), the median wall
-time of the ``--repeats`` calls (their minimum too in the JSON), the mean and max iterations,
-time per path, time per iteration (wall / max iterations: a batch iterates until its slowest
-path), the mean final cost and the largest relative cost difference to the other solver,
-path by path.
+under ``jax.jit(jax.vmap(...))``; every solver is called under ``jax.jit`` on arrays already on
+the device, so that the rows time the compiled solves (a direct call of ``lqt.ilqt`` adds its
+argument checks and conversions, a few ms on the 2-core CPU). The solvers of one problem and B
+are called in turn, ``--repeats`` rounds after their first (compiling) calls, so that the
+shared machine's changing load falls on each alike. Per row: the compile (first call less the
+median), the median wall time of the ``--repeats`` calls (their minimum too in the JSON), the
+mean and max iterations, time per path, time per iteration (wall / max iterations: a batch
+iterates until its slowest path), the mean final cost and the largest relative cost difference
+to the other solver, path by path.
 
 trajax is not on PyPI under that name (PyPI's ``trajax`` is another project): install the
 ``bench-peers`` extra (google/trajax from its source, pyproject.toml) or put its source on
@@ -90,12 +92,12 @@ def ilqt_solve(step, W, r, x0, m, vmapped=False):
     """``(solve, read)``: a call of ``lqt.ilqt`` on the batch, and ``read(out) -> (iterations,
     cost, all converged)``."""
     u0 = jnp.zeros((N, m))
+    W = lqt.Weights(*(jnp.asarray(w) for w in W))
+    fn = jax.jit(lambda r, x0: lqt.ilqt(step, W, r, x0, u0))
     if vmapped:  # one path per call, vmap-ed: the batch-first layout of lqtjax <= issue 21.3
-        one = jax.jit(jax.vmap(lambda r, x0: lqt.ilqt(step, W, r, x0, u0)))
-        r, x0 = jnp.asarray(r), jnp.asarray(x0)
-        solve = lambda: one(r, x0)  # noqa: E731
-    else:
-        solve = lambda: lqt.ilqt(step, W, r, x0, u0)  # noqa: E731
+        fn = jax.jit(jax.vmap(lambda r, x0: lqt.ilqt(step, W, r, x0, u0)))
+    r, x0 = jnp.asarray(r), jnp.asarray(x0)
+    solve = lambda: fn(r, x0)  # noqa: E731
 
     def read(sol):
         ok = np.asarray(sol.status) == lqt.core.ilqt.CONVERGED
