@@ -24,8 +24,10 @@ backtracking line search on the true cost along the closed-loop rollout
 
 ``iterations`` counts accepted steps: a plant that is linear converges in 1 (the step is the LQ
 optimum; the next linearisation finds no decrease to make). The loop is a ``lax.while_loop``;
-paths of a batch are ``vmap``-ed, each with its own iteration count and status (the batch runs
-until its slowest path is done; a finished path's state is frozen).
+the paths of a batch iterate together with the batch as the last axis of every array
+(:mod:`lqtjax.core.ilqt_batch`, the same numbers as the per-path loop ``vmap``-ed, faster on a
+CPU), each with its own iteration count and status (the batch runs until its slowest path is
+done; a finished path's state is frozen).
 
 Gradients: ``u*`` is differentiated implicitly at the optimum (:mod:`lqtjax.core.ilqt_implicit`:
 conjugate gradients on the exact Hessian, preconditioned by the last LQ problem), not through
@@ -318,7 +320,7 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
         settings: :class:`ILQTSettings` (``None``: the defaults).
 
     Leading batch axes (``...``) of reference, x0, u_init, u_ref and the weights broadcast
-    together; each path iterates on its own (``vmap``).
+    together; each path iterates on its own (:mod:`lqtjax.core.ilqt_batch`).
 
     Returns:
         :class:`ILQTSolution`, in the promoted dtype of the arrays (float32 stays float32). It

@@ -11,7 +11,11 @@ time and lanes, and the LQ passes are those of :mod:`lqtjax.core.tv_passes` in t
 :data:`~lqtjax.core.tv_passes.LANES` layout. Under ``vmap`` of the per-path iteration the
 batch is the leading axis, and every small n x n product of a scan step runs over axes of
 length n with a stride of n^2 between paths; here each is a product of contiguous L-vectors,
-which XLA:CPU vectorises (experiments/README.md, ``ilqt_vs_trajax.py``, has the times).
+which XLA:CPU vectorises. Measured on the shared 2-core CPU (2-link arm, n = 4, m = 2, N = 60,
+B = 256, float64, medians of 7, one run): the LQ step (Riccati, affine and forward passes, the
+slope) 77 ms under ``vmap``, 19 ms in lanes; the linearisation 46 and 41 ms (``jax.jacfwd`` of
+the RK4 step, dominated by its sin/cos in either layout). Whole solves:
+experiments/README.md (``ilqt_vs_trajax.py --vmap-rows``).
 
 The loop: one ``lax.while_loop`` over iterations while any path is active (not done and under
 ``max_iter``); a path that is not active keeps its state (as the frozen paths of ``vmap``-ed

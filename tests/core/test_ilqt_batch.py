@@ -156,6 +156,14 @@ def test_gradient_of_a_batch_matches_vmap_and_central_differences():
     eps = 1e-5
     np.testing.assert_allclose(g_q, (L(1 + eps, r) - L(1 - eps, r)) / (2 * eps), rtol=1e-6)
 
+    def L_mass(mass, batched=True):  # a traced value the step closes over (Problem.params)
+        step = lqt.nonlinear.pendulum(DT, mass=mass)
+        sol = lqt.ilqt(step, W, r, x0, u0) if batched else _vmapped(step, W, r, x0, u0)
+        return jnp.vdot(cu, sol.u)
+
+    np.testing.assert_allclose(jax.grad(L_mass)(1.2),
+                               jax.grad(lambda m: L_mass(m, batched=False))(1.2), rtol=1e-10)
+
 
 def test_float32_batch():
     W, r, x0, u0 = pendulum_batch(np.random.default_rng(7))
