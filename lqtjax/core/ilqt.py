@@ -20,12 +20,19 @@ backtracking line search on the true cost along the closed-loop rollout
   decrease (the result is the last accepted iterate);
 - ``NON_FINITE`` (3): the initial rollout's cost, a linearisation or an LQ step was NaN/inf, or
   every trial of a line search was (the result is the last finite iterate, or the initial
-  rollout when that was not finite).
+  rollout when that was not finite);
+- ``LIMITS_INVALID`` (4): ``u_limits`` empty (``lo > hi``) or NaN somewhere, when traced (a
+  concrete one raises ``ValueError``); the path is not iterated.
+
+With ``u_limits = (lo, hi)`` each LQ step is control-limited (:mod:`lqtjax.core.ilqt_limits`:
+box QPs per step in the backward pass, the line search's closed loop clipped into the box); the
+statuses above then describe the limited problem's iteration, and every iterate is in the box.
 
 ``iterations`` counts accepted steps: a plant that is linear converges in 1 (the step is the LQ
-optimum; the next linearisation finds no decrease to make). The loop is a ``lax.while_loop``;
-paths of a batch are ``vmap``-ed, each with its own iteration count and status (the batch runs
-until its slowest path is done; a finished path's state is frozen).
+optimum; the next linearisation finds no decrease to make), in a few with limits active. The
+loop is a ``lax.while_loop``; paths of a batch are ``vmap``-ed, each with its own iteration
+count and status (the batch runs until its slowest path is done; a finished path's state is
+frozen).
 
 Gradients: ``u*`` is differentiated implicitly at the optimum (:mod:`lqtjax.core.ilqt_implicit`:
 conjugate gradients on the exact Hessian, preconditioned by the last LQ problem), not through
@@ -42,19 +49,22 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
 from lqtjax.core import ilqt_checks as ck
 from lqtjax.core import ilqt_implicit as imp
+from lqtjax.core import ilqt_limits as lim
 from lqtjax.core import ilqt_steps as st
 from lqtjax.core import tv
 from lqtjax.core import validation as V
 from lqtjax.core.weights import Weights, weight_matrix
 
-CONVERGED, MAX_ITER, LINE_SEARCH_FAILED, NON_FINITE = 0, 1, 2, 3
+CONVERGED, MAX_ITER, LINE_SEARCH_FAILED, NON_FINITE, LIMITS_INVALID = 0, 1, 2, 3, 4
 STATUS_NAMES = {CONVERGED: "converged", MAX_ITER: "max_iter",
-                LINE_SEARCH_FAILED: "line search failed", NON_FINITE: "non-finite"}
+                LINE_SEARCH_FAILED: "line search failed", NON_FINITE: "non-finite",
+                LIMITS_INVALID: "u_limits empty or NaN"}
 
 
 class ILQTSettings(NamedTuple):
@@ -99,7 +109,8 @@ class ILQTSolution(NamedTuple):
         cost: ``(...)`` the true cost J of ``(x, u)``.
         iterations: ``(...)`` int32 accepted steps.
         status: ``(...)`` int32: ``CONVERGED`` (0), ``MAX_ITER`` (1), ``LINE_SEARCH_FAILED``
-            (2), ``NON_FINITE`` (3) (module docstring; ``lqtjax.core.ilqt.STATUS_NAMES``).
+            (2), ``NON_FINITE`` (3), ``LIMITS_INVALID`` (4) (module docstring;
+            ``lqtjax.core.ilqt.STATUS_NAMES``).
     """
 
     x: Array
@@ -133,18 +144,23 @@ def _finite(*arrays):
     return jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in arrays]))
 
 
-def _iteration(f, g, settings, prob: st.Problem, s: _State) -> _State:
-    """One linearisation, LQ step and line search (module docstring); ``f(x, u)`` bound."""
+def _iteration(f, g, settings, prob: st.Problem, s: _State, box=None) -> _State:
+    """One linearisation, LQ step and line search (module docstring); ``f(x, u)`` bound;
+    ``box``: the input limits (:mod:`lqtjax.core.ilqt_limits`) or ``None``."""
     rtol, step_tol, _ = _tolerances(settings, s.J.dtype)
     A, B, C = st.linearise(f, g, prob.D, s.x, s.u)
-    step = st.gn_step(g, prob, s.x, s.u, A, B, C, settings.mu)
+    if box is None:
+        step = st.gn_step(g, prob, s.x, s.u, A, B, C, settings.mu)
+    else:
+        step = lim.box_step(g, prob, box, s.x, s.u, A, B, C, settings.mu)
     lq_ok = _finite(A, B, C, step.K, step.k, step.du, step.slope)
     small = -step.slope <= rtol * jnp.abs(s.J)
     search = lq_ok & ~small
 
     def run(_):
-        return st.line_search(f, g, prob, s.x, s.u, s.J, step, settings.armijo,
-                              settings.backtrack, settings.max_backtracks)
+        search = st.line_search if box is None else functools.partial(lim.line_search, box=box)
+        return search(f, g, prob, s.x, s.u, s.J, step, settings.armijo, settings.backtrack,
+                      settings.max_backtracks)
 
     def skip(_):
         return st.Trial(s.x, s.u, s.J, jnp.zeros_like(s.J), jnp.array(False), jnp.array(True))
@@ -162,45 +178,58 @@ def _iteration(f, g, settings, prob: st.Problem, s: _State) -> _State:
                   status=status.astype(jnp.int32), done=~lq_ok | converged | (search & ~accepted))
 
 
-def iterate(f, g, settings: ILQTSettings, prob: st.Problem, u_init: Array) -> _State:
+def iterate(f, g, settings: ILQTSettings, prob: st.Problem, u_init: Array,
+            box: lim.Box | None = None) -> _State:
     """The iteration of one path from ``u_init (N, m)`` (a ``lax.while_loop``); ``f``
-    closure-converted (:func:`~lqtjax.core.ilqt_steps.bind`)."""
+    closure-converted (:func:`~lqtjax.core.ilqt_steps.bind`); ``box``: input limits or ``None``
+    (``u_init`` is clipped into them)."""
     f = st.bind(f, prob)
+    u_init = u_init if box is None else lim.clip(u_init, box)
     x = st.rollout(f, prob.x0, u_init)
     J = st.cost(g, prob, x, u_init)
     ok = _finite(x, J)
+    status = jnp.where(ok, MAX_ITER, NON_FINITE)
+    if box is not None:
+        box_ok = lim.valid(box)
+        ok, status = ok & box_ok, jnp.where(box_ok, status, LIMITS_INVALID)
     N, m, n = u_init.shape[0], u_init.shape[1], x.shape[1]
     s = _State(x, u_init, J, jnp.zeros((N, m, n), J.dtype), jnp.zeros((), jnp.int32),
-               jnp.where(ok, MAX_ITER, NON_FINITE).astype(jnp.int32), ~ok)
+               status.astype(jnp.int32), ~ok)
     return jax.lax.while_loop(lambda s: ~s.done & (s.iterations < settings.max_iter),
-                              lambda s: _iteration(f, g, settings, prob, s), s)
+                              lambda s: _iteration(f, g, settings, prob, s, box), s)
 
 
 @functools.partial(jax.custom_vjp, nondiff_argnums=(0, 1, 2))
-def _optimum(f, g, settings, prob, u_init):
-    s = iterate(f, g, settings, prob, u_init)
+def _optimum(f, g, settings, prob, u_init, box):
+    s = iterate(f, g, settings, prob, u_init, box)
     return s.u, (s.K, s.iterations, s.status)
 
 
-def _optimum_fwd(f, g, settings, prob, u_init):
-    out = _optimum(f, g, settings, prob, u_init)
-    return out, (prob, out[0])
+def _optimum_fwd(f, g, settings, prob, u_init, box):
+    out = _optimum(f, g, settings, prob, u_init, box)
+    return out, (prob, out[0], box)
 
 
 def _optimum_bwd(f, g, settings, res, cotangents):
-    prob, u = res
+    prob, u, box = res
     u_bar = cotangents[0]
     _, _, cg_rtol = _tolerances(settings, u.dtype)
     with jax.default_matmul_precision("highest"):
-        v = imp.hessian_solve(f, g, prob, u, u_bar, settings.cg_max_iter, cg_rtol)
-        return imp.theta_cotangent(f, g, prob, u, v), jnp.zeros_like(u)
+        if box is None:
+            v = imp.hessian_solve(f, g, prob, u, u_bar, settings.cg_max_iter, cg_rtol)
+            return imp.theta_cotangent(f, g, prob, u, v), jnp.zeros_like(u), None
+        # through the active set at the optimum (lqtjax.core.ilqt_limits)
+        free = (u > box.lo) & (u < box.hi)
+        v, Hv = lim.hessian_solve(f, g, prob, u, u_bar, free, settings.cg_max_iter, cg_rtol)
+        return (imp.theta_cotangent(f, g, prob, u, v), jnp.zeros_like(u),
+                lim.box_cotangent(box, u, u_bar, Hv))
 
 
 _optimum.defvjp(_optimum_fwd, _optimum_bwd)
 
 
-def _one(f, g, settings, prob, u_init) -> ILQTSolution:
-    u, (K, iterations, status) = _optimum(f, g, settings, prob, u_init)
+def _one(f, g, settings, prob, u_init, box=None) -> ILQTSolution:
+    u, (K, iterations, status) = _optimum(f, g, settings, prob, u_init, box)
     x = st.rollout(st.bind(f, prob), prob.x0, u)
     return ILQTSolution(x=x, u=u, y=st.outputs(g, prob.D, x), K=jax.lax.stop_gradient(K),
                         cost=st.cost(g, prob, x, u), iterations=iterations, status=status)
@@ -243,7 +272,7 @@ def _batched(a, batch, core):
 
 
 @functools.partial(jax.jit, static_argnames=("step", "output_fn", "settings"))
-def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D):
+def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D, box=None):
     dtype = x0.dtype
 
     def f(x, u):
@@ -258,21 +287,26 @@ def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D):
     Q, P, S_N = _weights(weights, N, m, p, dtype)
     arrays = {"Q": (Q, 3), "P": (P, 3), "S_N": (S_N, 2), "r": (reference, 2), "u_ref": (u_ref, 2),
               "x0": (x0, 1), "u_init": (u_init, 2)}
+    if box is not None:  # (..., N, m) input limits
+        arrays.update(lo=(box.lo, 2), hi=(box.hi, 2))
     batch = jnp.broadcast_shapes(*(a.shape[:a.ndim - c] for a, c in arrays.values()))
     if not batch:
         return _one(f, g, settings, st.Problem(Q, P, S_N, reference, u_ref, x0, D,
-                                               tuple(params)), u_init)
+                                               tuple(params)), u_init, box)
     flat = {k: _batched(a, batch, c) for k, (a, c) in arrays.items()}
     names = ("Q", "P", "S_N", "r", "u_ref", "x0")
     prob = st.Problem(*(flat[k][0] for k in names), D, tuple(params))
     axes = st.Problem(*(flat[k][1] for k in names), None, None)
-    sol = jax.vmap(functools.partial(_one, f, g, settings), in_axes=(axes, flat["u_init"][1]))(
-        prob, flat["u_init"][0])
+    boxes, box_axes = (None, None)
+    if box is not None:
+        boxes, box_axes = (lim.Box(flat["lo"][i], flat["hi"][i]) for i in (0, 1))
+    sol = jax.vmap(functools.partial(_one, f, g, settings),
+                   in_axes=(axes, flat["u_init"][1], box_axes))(prob, flat["u_init"][0], boxes)
     return jax.tree.map(lambda a: a.reshape((*batch, *a.shape[1:])), sol)
 
 
 def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: ArrayLike, *,
-         output=None, u_ref: ArrayLike | None = None,
+         output=None, u_ref: ArrayLike | None = None, u_limits=None,
          settings: ILQTSettings | None = None) -> ILQTSolution:
     """Iterative LQT (Gauss-Newton with line search) of a nonlinear plant (module docstring).
 
@@ -296,6 +330,14 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
             iteration; unlike ``step``, values it closes over get no gradient: under
             ``jax.grad`` JAX raises ``CustomVJPException`` if they are traced).
         u_ref: ``(..., N, m)`` control reference, default zeros.
+        u_limits: ``None`` (no limits) or a pair ``(lo, hi)`` of input bounds
+            ``lo_k <= u_k <= hi_k``, each a scalar, ``(m,)`` per input, ``(N, m)`` per step or
+            ``(..., N, m)`` per path (``-inf``/``inf``: no bound), cast to the solve's dtype.
+            Control-limited Gauss-Newton steps (:mod:`lqtjax.core.ilqt_limits`): ``u_init`` is
+            clipped into the box and every iterate, ``u`` included, satisfies it exactly; the
+            status is that of the limited problem (``CONVERGED``: a KKT point with the box),
+            ``LIMITS_INVALID`` (4) for an empty or NaN box that was traced (concrete ones
+            raise). ``jax.grad`` goes through the active set at the optimum, limits included.
         settings: :class:`ILQTSettings` (``None``: the defaults).
 
     Leading batch axes (``...``) of reference, x0, u_init, u_ref and the weights broadcast
@@ -320,7 +362,17 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
     names = ("weights.Q", "weights.P", "weights.S", "reference", "x0", "u_init", "u_ref",
              "output")
     dtype = V.result_dtype(*weights, reference, x0, u_init, u_ref, D, names=names)
-    ck.check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype)
+    batch = ck.check_ilqt(step, weights, reference, x0, u_init, output, u_ref, dtype)
+    box = None
+    if u_limits is not None:
+        lim_batch = lim.check_limits(u_limits, *np.shape(u_init)[-2:])
+        try:
+            np.broadcast_shapes(batch, lim_batch)
+        except ValueError:
+            raise ValueError(f"u_limits: batch axes {lim_batch} do not broadcast with the "
+                             f"inputs' {batch}") from None
+        box = lim.Box(*(jnp.broadcast_to(jnp.asarray(a, dtype), np.broadcast_shapes(
+            np.shape(a), np.shape(u_init)[-2:])) for a in u_limits))
     x0, u_init, reference = (jnp.asarray(a, dtype) for a in (x0, u_init, reference))
     n, (N, m) = x0.shape[-1], u_init.shape[-2:]
     u_ref = jnp.zeros((N, m), dtype) if u_ref is None else jnp.asarray(u_ref, dtype)
@@ -331,4 +383,4 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
     W = Weights(*(None if w is None else jnp.asarray(w, dtype) for w in weights))
     with jax.default_matmul_precision("highest"):  # as lqt.solve: no TF32 on GPUs
         return _ilqt(step, output if callable(output) else None, settings, W, reference, x0,
-                     u_init, u_ref, D)
+                     u_init, u_ref, D, box)
