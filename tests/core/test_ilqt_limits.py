@@ -210,3 +210,35 @@ def test_limits_batch_must_broadcast_with_the_paths():
                        r"the inputs' \(3,\)"):
         lqt.ilqt(PEND, W, np.stack([r] * 3), x0, np.zeros((N, 1)),
                  u_limits=(-np.ones((2, N, 1)), 1.0))
+
+
+@pytest.mark.long
+def test_arm_per_joint_limits_match_l_bfgs_b():
+    """The 2-link arm (m = 2) with limits per joint at 60 % of its unlimited peaks."""
+    arm = lqt.nonlinear.two_link_arm(DT)
+    t = np.linspace(0, 1, N + 1)[:, None]
+    q = np.array([-np.pi / 2, 0.0]) + t * np.array([1.8, 1.2])
+    r = np.concatenate([q, np.broadcast_to([1.8, 1.2], q.shape)], -1)
+    W = lqt.Weights(Q=np.diag([100.0, 100.0, 0.1, 0.1]), P=0.01,
+                    S=np.diag([1000.0, 1000.0, 1.0, 1.0]))
+    free = lqt.ilqt(arm, W, r, r[0], np.zeros((N, 2)))
+    hi = 0.6 * np.abs(np.asarray(free.u)).max(0)
+    sol = lqt.ilqt(arm, W, r, r[0], np.zeros((N, 2)), u_limits=(-hi, hi))
+    assert sol.status == I.CONVERGED and np.all(np.abs(sol.u) <= hi)
+    assert np.all(np.sum(np.abs(sol.u) == hi, axis=0) >= 2)  # both joints held somewhere
+    Q, S = jnp.asarray(W.Q), jnp.asarray(W.S)
+
+    def J(u_flat):
+        u = u_flat.reshape(N, 2)
+        xs = jnp.concatenate([jnp.asarray(r[0])[None], jax.lax.scan(
+            lambda x, u_k: (arm(x, u_k), arm(x, u_k)), jnp.asarray(r[0]), u)[1]])
+        e = xs - r
+        return 0.5 * (jnp.sum((e[:N] @ Q) * e[:N]) + W.P * jnp.sum(u ** 2) + e[N] @ S @ e[N])
+
+    vg = jax.jit(jax.value_and_grad(J))
+    res = scipy.optimize.minimize(lambda u: [np.asarray(a) for a in vg(u)], np.zeros(2 * N),
+                                  jac=True, method="L-BFGS-B", bounds=list(zip(
+                                      np.tile(-hi, N), np.tile(hi, N), strict=True)),
+                                  options=dict(ftol=1e-15, gtol=1e-11, maxiter=5000))
+    np.testing.assert_allclose(sol.cost, res.fun, rtol=1e-6)
+    assert _rel(sol.u, res.x.reshape(N, 2)) < 1e-3
