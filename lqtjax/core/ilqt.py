@@ -354,7 +354,8 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
     Compiled at its entry (``jax.jit``; a new shape, dtype, ``step``, ``output`` or settings
     compiles anew); works under ``jax.jit``/``jax.vmap``; ``jax.grad`` of the results with
     respect to weights, reference, x0, u_ref and traced values that ``step`` closes over is the
-    implicit gradient at the optimum (``K``, ``iterations`` and ``status`` carry none).
+    implicit gradient at the optimum (``K``, ``iterations`` and ``status`` carry none); with
+    ``u_limits``, through the active set (the bounds of held inputs get gradients too).
     """
     settings = ILQTSettings() if settings is None else settings
     _check_settings(settings)

@@ -78,6 +78,9 @@ def check_limits(u_limits, N: int, m: int) -> tuple:
                         f"{type(u_limits).__name__}")
     batches = []
     for name, a in zip(("u_limits[0] (lo)", "u_limits[1] (hi)"), u_limits, strict=True):
+        if a is None:
+            raise TypeError(f"{name} must be a number or an array, got None (-inf or inf: no "
+                            "bound)")
         check_dtype(name, a)
         s = np.shape(a)
         if not (s in ((), (m,)) or (len(s) >= 2 and s[-2:] == (N, m))):

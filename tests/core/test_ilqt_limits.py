@@ -197,6 +197,7 @@ def test_float32():
     ((np.zeros((2, N, 1)), np.ones((3, N, 1))), ValueError, r"u_limits: the batch axes"),
     ([1.0], TypeError, r"u_limits must be a pair \(lo, hi\)"),
     (("a", 1.0), TypeError, r"u_limits\[0\] \(lo\)"),
+    ((-1.0, None), TypeError, r"u_limits\[1\] \(hi\) must be a number or an array, got None"),
 ])
 def test_bad_limits_raise(limits, error, match):
     W, r, x0 = pendulum_problem()
