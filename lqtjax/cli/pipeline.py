@@ -147,8 +147,10 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
     ``u_k = G_k x_k + f_k`` reproduces the constrained trajectory), ``h`` and ``du`` are zeros,
     ``cost`` is ``J_d`` of the constrained solution, and ``feasible (b,)``, ``reason (b,)``
     (:func:`lqtjax.constrained.verdict`), ``violation (b,)``, ``iterations (b,)``,
-    ``deviation (b,)`` (the largest distance of ``y`` to the polyline through the reference
-    samples, :func:`lqtjax.constrained.path_deviation`) and ``max_deviation (b,)`` (its bound:
+    ``deviation (b,)`` (the larger of the largest distance of ``y`` to the polyline through
+    the reference samples, :func:`lqtjax.constrained.path_deviation`, and the distance of the
+    last sample ``y_N`` from the last reference point ``r_N``: a limited path that lags behind
+    its timing ends short of its last waypoint) and ``max_deviation (b,)`` (its bound:
     ``max_deviation``, default ``DEVIATION_SHARE`` of the path's extent, the largest range of
     one axis) come with it (``status`` is the constrained solver's). ``given = (solution,
     deviation (b,), bound (b,))``: a constrained solve of ``refs`` done already (``lqtjax
@@ -186,7 +188,10 @@ def make_solver(plant: Plant, weights, dt: float, *, method: str = "continuous",
             np.einsum("bki,ij,bkj->b", e[:, :-1], Q, e[:, :-1])
             + np.einsum("bki,ij,bkj->b", u[:, :-1], P, u[:, :-1]))
         if given is None:
-            dev = np.asarray(lqt.constrained.path_deviation(con.y, refs))
+            # a path that lags and ends short of its last point stays near the polyline: its
+            # end's distance to the last reference point counts as deviation too
+            dev = np.maximum(np.asarray(lqt.constrained.path_deviation(con.y, refs)),
+                             np.linalg.norm(y[:, -1] - np.asarray(refs)[:, -1], axis=-1))
             extent = np.max(np.ptp(np.asarray(refs), axis=1), axis=-1)
             bound = (DEVIATION_SHARE * extent if max_deviation is None
                      else np.full(dev.shape, max_deviation)).astype(dev.dtype)

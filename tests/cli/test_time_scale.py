@@ -97,6 +97,23 @@ def test_time_scale_makes_fast_waypoints_feasible(tmp_path, capsys):
     assert meta["time_scale"] == ts
 
 
+def test_a_path_that_ends_short_of_its_last_waypoint_deviates(tmp_path, capsys):
+    """Straight 3 m in 2.25 s at vmax 1 (--end moving): the limited path stays on the line
+    (no corner to cut) but ends about a metre short of its last waypoint; not feasible."""
+    src = tmp_path / "short.csv"  # the shapes of CSV (2 paths, 2.25 s): the same compiles
+    src.write_text("path_id,t,x,y\nshort,0,0,0\nshort,2.25,3,0\n"
+                   + "\n".join(CSV.splitlines()[-3:]) + "\n")
+    assert cli.main(_args(src, tmp_path / "out")) == 3
+    cap = capsys.readouterr()
+    assert "1 of 2 paths not feasible (deviation above the bound): short" in cap.err
+    dev = json.loads(cap.out)["deviation"]
+    got = np.load(tmp_path / "out" / "trajectories.npz")
+    end = np.linalg.norm(got["y"][0, -1] - [3.0, 0.0])
+    assert end > 0.5 and dev["short"] == pytest.approx(end, rel=1e-6)
+    assert _polyline_distance(got["y"][0], np.array([[0.0, 0.0], [3.0, 0.0]])) < 1e-6
+    assert dev["easy"] <= DEV
+
+
 def test_time_scale_bad_input(tmp_path, capsys):
     src = tmp_path / "w.csv"
     src.write_text(CSV)
