@@ -85,6 +85,9 @@ def status_messages(status) -> list[str]:
 def check(sol: Solution) -> Solution:
     """Raise ``ValueError`` if ``sol.status`` flags a failed check; return ``sol`` otherwise.
 
+    Takes a :class:`Solution` (``lqt.solve``, ``lqt.solve_plan``) or a ``TVSolution``
+    (``lqt.solve_tv``); the message names the function that made it.
+
     For use after a solve under the caller's ``jax.jit`` (where ``solve`` cannot raise)::
 
         sol = lqt.check(jax.jit(my_fn)(...))
@@ -96,5 +99,6 @@ def check(sol: Solution) -> Solution:
     bad = int(np.count_nonzero(status))
     if bad:
         msgs = "; ".join(status_messages(status))
-        raise ValueError(f"lqtjax.solve: {bad} of {status.size} references failed: {msgs}")
+        where = "lqtjax.solve_tv" if type(sol).__name__ == "TVSolution" else "lqtjax.solve"
+        raise ValueError(f"{where}: {bad} of {status.size} references failed: {msgs}")
     return sol

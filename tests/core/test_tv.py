@@ -176,6 +176,11 @@ def test_status_bits_under_jit_and_raise_eagerly():
         lqt.solve_tv(system, W, r_bad, x0)
     with pytest.raises(ValueError, match="weights are invalid"):
         lqt.solve_tv(system, W._replace(P=P_bad), r, x0)
+    # lqt.check after a jitted solve_tv names solve_tv and the paths affected
+    sol = jax.jit(lambda r: lqt.solve_tv(system, W, r, x0))(r_bad)
+    with pytest.raises(ValueError, match=r"^lqtjax.solve_tv: 1 of 3 references failed: "
+                                         "reference contains NaN"):
+        lqt.check(sol)
 
 
 @pytest.mark.parametrize("field, bad, name", [
