@@ -30,9 +30,11 @@ statuses above then describe the limited problem's iteration, and every iterate 
 
 ``iterations`` counts accepted steps: a plant that is linear converges in 1 (the step is the LQ
 optimum; the next linearisation finds no decrease to make), in a few with limits active. The
-loop is a ``lax.while_loop``; paths of a batch are ``vmap``-ed, each with its own iteration
-count and status (the batch runs until its slowest path is done; a finished path's state is
-frozen).
+loop is a ``lax.while_loop``. Without ``u_limits`` the paths of a batch iterate together with
+the batch as the last axis of every array (:mod:`lqtjax.core.ilqt_batch`: the numbers of the
+per-path loop ``vmap``-ed, faster on a CPU); with limits the per-path loop is ``vmap``-ed. Each
+path has its own iteration count and status (the batch runs until its slowest path is done; a
+finished path's state is frozen).
 
 Gradients: ``u*`` is differentiated implicitly at the optimum (:mod:`lqtjax.core.ilqt_implicit`:
 conjugate gradients on the exact Hessian, preconditioned by the last LQ problem), not through
@@ -53,6 +55,7 @@ import numpy as np
 from jax import Array
 from jax.typing import ArrayLike
 
+from lqtjax.core import ilqt_batch as bt
 from lqtjax.core import ilqt_checks as ck
 from lqtjax.core import ilqt_implicit as imp
 from lqtjax.core import ilqt_limits as lim
@@ -235,6 +238,23 @@ def _one(f, g, settings, prob, u_init, box=None) -> ILQTSolution:
                         cost=st.cost(g, prob, x, u), iterations=iterations, status=status)
 
 
+def _path_bwd(f, g, settings, prob, u, u_bar):
+    """One path's cotangent of ``prob`` (:func:`_optimum_bwd`), for the batch's reverse mode."""
+    return _optimum_bwd(f, g, settings, (prob, u, None), (u_bar,))[0]
+
+
+def _many(f, g, settings, prob, axes, u_init) -> ILQTSolution:
+    """:func:`_one` of a batch, ``prob``'s arrays batch-first ``(L, ...)`` along ``axes``,
+    ``u_init (L, N, m)``: iterated with the batch last (:mod:`lqtjax.core.ilqt_batch`)."""
+    rtol, step_tol, _ = _tolerances(settings, u_init.dtype)
+    bwd = functools.partial(_path_bwd, f, g, settings)
+    u, (K, iterations, status) = bt.optimum(f, g, settings, rtol, step_tol, axes, bwd, prob,
+                                            u_init)
+    x, y, cost = bt.trajectory(f, g, bt.lanes_problem(prob, axes, u.shape[0]), bt.to_lanes(u, 0))
+    return ILQTSolution(x=bt.from_lanes(x), u=u, y=bt.from_lanes(y), K=jax.lax.stop_gradient(K),
+                        cost=cost, iterations=iterations, status=status)
+
+
 def _weights(weights, N, m, p, dtype):
     """``Q (..., N, p, p)``, ``P (..., N, m, m)``, ``S_N (..., p, p)`` (Q_N joins S)."""
     Q, P, S = weights
@@ -297,11 +317,14 @@ def _ilqt(step, output_fn, settings, weights, reference, x0, u_init, u_ref, D, b
     names = ("Q", "P", "S_N", "r", "u_ref", "x0")
     prob = st.Problem(*(flat[k][0] for k in names), D, tuple(params))
     axes = st.Problem(*(flat[k][1] for k in names), None, None)
-    boxes, box_axes = (None, None)
-    if box is not None:
+    if box is None:  # the batch in lanes (lqtjax.core.ilqt_batch)
+        L = int(np.prod(batch))
+        sol = _many(f, g, settings, prob, axes, jnp.broadcast_to(flat["u_init"][0], (L, N, m)))
+    else:  # control-limited steps: the per-path loop, vmap-ed
         boxes, box_axes = (lim.Box(flat["lo"][i], flat["hi"][i]) for i in (0, 1))
-    sol = jax.vmap(functools.partial(_one, f, g, settings),
-                   in_axes=(axes, flat["u_init"][1], box_axes))(prob, flat["u_init"][0], boxes)
+        sol = jax.vmap(functools.partial(_one, f, g, settings),
+                       in_axes=(axes, flat["u_init"][1], box_axes))(prob, flat["u_init"][0],
+                                                                   boxes)
     return jax.tree.map(lambda a: a.reshape((*batch, *a.shape[1:])), sol)
 
 
@@ -341,7 +364,8 @@ def ilqt(step, weights: Weights, reference: ArrayLike, x0: ArrayLike, u_init: Ar
         settings: :class:`ILQTSettings` (``None``: the defaults).
 
     Leading batch axes (``...``) of reference, x0, u_init, u_ref and the weights broadcast
-    together; each path iterates on its own (``vmap``).
+    together; each path iterates on its own (:mod:`lqtjax.core.ilqt_batch`; with ``u_limits``
+    the per-path loop, ``vmap``-ed).
 
     Returns:
         :class:`ILQTSolution`, in the promoted dtype of the arrays (float32 stays float32). It
