@@ -25,10 +25,29 @@ Example (2-link arm, plan step 10 ms, the arm at its 1 ms; ``r (N+1, 2)`` joint 
     tau0 = mi.warm_start(plant, sol0.x, sol0.u)                # (N, 2) torques
     sol = lqt.ilqt(step, lqt.Weights(Q=0.01 * 1e5, P=0.01 * P_tau), r, x0, tau0,
                    output=mi.joint_output(plant))   # P_tau (2, 2); sol.u: torques, sol.status
+
+**The hydraulic arm** (:func:`hydraulic_step`): ``x = [q; q'; p_L]`` ``(3 nv,)`` with the load
+pressures (5)-(6), ``u`` the valve commands ``(nv,)``, the arithmetic of
+:class:`~lqtjax.mjx.plants.HydraulicPlant`'s rollout (its ``evaluate`` and ``integrate``).
+:func:`hydraulic_warm_start` takes the valve commands that a §6 controller (P feedback plus the
+feedforward of the linear servo model's LQT plan, :func:`lqtjax.mjx.control.servo_controller`)
+applies in its own MJX rollout: replayed open loop through :func:`hydraulic_step` they give that
+rollout again, so iLQT starts from the linear law's trajectory on the arm (its cost at
+iteration 0 is the law's). Valve limits go to ``lqt.ilqt`` as ``u_limits=valve_limits(plant)``
+with ``hydraulic_step(plant, period, saturate=False)``::
+
+    plant = mp.hydraulic_plant("hydraulic_arm", site=None, u_max=1.0)
+    ctrl = mc.servo_controller(plant, r_fine, law="lqt_simplified", period=0.01)
+    v0 = mi.hydraulic_warm_start(plant, ctrl, r_fine[0])       # (N, 3) valve commands
+    x0 = mi.hydraulic_state(plant, r_fine[0])                  # (9,), holding pressures
+    step = mi.hydraulic_step(plant, 0.01, saturate=False)      # build once
+    sol = lqt.ilqt(step, lqt.Weights(Q=0.01 * kp**2, P=0.01, S=None), r_fine[::10], x0, v0,
+                   output=mi.joint_output(plant), u_limits=mi.valve_limits(plant))
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import jax
@@ -37,7 +56,15 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from lqtjax.mjx.load import ModelLike
-from lqtjax.mjx.plants import MJXPlant, computed_torque_plant, substeps
+from lqtjax.mjx.plants import (
+    AffineController,
+    HydraulicPlant,
+    MJXPlant,
+    PlantState,
+    computed_torque_plant,
+    rollout,
+    substeps,
+)
 from lqtjax.mjx.protocol import mjx
 from lqtjax.mjx.torque_limits import sample_torque
 
@@ -81,9 +108,11 @@ def torque_step(arm: MJXPlant | ModelLike, period: float | None = None
 
 
 def joint_output(arm: MJXPlant | ModelLike) -> Array:
-    """``D (nv, 2 nv) = [I 0]``: the joint positions of ``x = [q; q']`` (``ilqt``'s ``output``)."""
+    """``D = [I 0]``: the joint positions of the state (``ilqt``'s ``output``): ``(nv, 2 nv)``
+    for ``x = [q; q']`` (:func:`torque_step`), ``(nv, 3 nv)`` for a hydraulic plant's ``x = [q;
+    q'; p_L]`` (:func:`hydraulic_step`)."""
     nv = _arm(arm)[0].nv
-    return jnp.eye(nv, 2 * nv)
+    return jnp.eye(nv, (3 if isinstance(arm, HydraulicPlant) else 2) * nv)
 
 
 def warm_start(plant: MJXPlant, x: ArrayLike, u: ArrayLike) -> Array:
@@ -123,3 +152,143 @@ def warm_start(plant: MJXPlant, x: ArrayLike, u: ArrayLike) -> Array:
 #: jitted as ``torque_limits._evaluate`` is: MJX evaluated eagerly under ``vmap`` dispatches op
 #: by op (N = 40 on a loaded CPU: 41 s eager, 6 s compiled).
 _sample_torque = jax.jit(sample_torque)
+
+
+# ------------------------------------------------------------------------------ hydraulics
+def _hydraulic(plant, what: str = "plant") -> HydraulicPlant:
+    if not isinstance(plant, HydraulicPlant):
+        raise ValueError(f"{what} must be a lqtjax.mjx.plants.hydraulic_plant, got "
+                         f"{type(plant).__name__}")
+    return plant
+
+
+def hydraulic_step(plant: HydraulicPlant, period: float | None = None, *,
+                   saturate: bool = True) -> Callable[[Array, Array], Array]:
+    """``step(x (3 nv,), u (nv,)) -> x_next (3 nv,)``: ``period / dt`` steps of a hydraulic arm.
+
+    ``x = [q; q'; p_L]`` (joint positions, velocities, load pressures (5)-(6)); ``u`` the valve
+    commands, held over the period. Each step is the plant's own ``evaluate`` (MJX forward pass,
+    ``tau = D_m p_L``, the valve clipped at ``u_max``) and ``integrate`` (Euler for the arm, the
+    exact exponential step of (5)): :func:`lqtjax.mjx.plants.rollout` of the same held commands
+    gives the same numbers.
+
+    Args:
+        plant: a :func:`lqtjax.mjx.plants.hydraulic_plant` (its model, servo parameters, ``dt``
+            and ``u_max``; ``site=None`` saves the site's kinematics, which the step does not
+            use).
+        period: the plan's step in s, a positive multiple of ``plant.dt`` (default ``dt``).
+        saturate: clip ``u`` at the plant's ``u_max`` as its rollout does. ``False`` leaves the
+            clip out: pass it with ``lqt.ilqt(..., u_limits=valve_limits(plant))``, whose
+            iterates stay inside the limits, where both agree; at a limit the clip's derivative
+            is JAX's tie value 0.5, which would halve the valve's effect in the linearisation.
+
+    Returns:
+        The step function. Build it once per plant and period and pass the same object to
+        every :func:`lqtjax.ilqt` call: the compiled solve is keyed on it.
+
+    Raises:
+        ValueError: ``plant`` not a hydraulic plant, ``period`` not a positive multiple of
+            ``dt``.
+    """
+    plant = _hydraulic(plant)
+    if not saturate and plant.u_max is not None:
+        plant = dataclasses.replace(plant, u_max=None)
+    n_sub = 1 if period is None else substeps(period, plant.dt)
+    nv = plant.model.nv
+    m, n_meas, _ = plant.io_shape()
+
+    def step(x: Array, u: Array) -> Array:
+        gain = jnp.zeros((m, n_meas), x.dtype)  # u = 0 y + u: the command itself
+
+        def one(_, s):
+            _, qacc, v = plant.evaluate(s, gain, u, u, True)
+            return plant.integrate(s, qacc, v)
+
+        s = jax.lax.fori_loop(0, n_sub, one, PlantState(x[:nv], x[nv:2 * nv], x[2 * nv:]))
+        return jnp.concatenate([s.q, s.qd, s.actuator])
+
+    return step
+
+
+def hydraulic_state(plant: HydraulicPlant, q: ArrayLike, qd: ArrayLike | None = None,
+                    pressure: ArrayLike | None = None) -> Array:
+    """``x = [q; q'; p_L]`` ``(..., 3 nv)`` of :func:`hydraulic_step` from joint states
+    ``(..., nv)``.
+
+    ``qd`` defaults to zeros, ``pressure`` to the holding pressure at ``(q, q')`` (the default of
+    the plant's rollout, ``q''(0) = 0``).
+
+    Raises:
+        ValueError: ``plant`` not a hydraulic plant, or ``q``, ``qd``, ``pressure`` not
+            ``(..., nv)``.
+    """
+    plant = _hydraulic(plant)
+    nv, dtype = plant.model.nv, plant.data.qpos.dtype
+    q = jnp.asarray(q, dtype)
+    if q.ndim < 1 or q.shape[-1] != nv:
+        raise ValueError(f"q must have shape (..., {nv}) (the arm has nv={nv}), got {q.shape}")
+    qd = jnp.zeros_like(q) if qd is None else jnp.asarray(qd, dtype)
+    for name, a in (("qd", qd), ("pressure", pressure)):
+        if a is not None and jnp.shape(a) != q.shape:
+            raise ValueError(f"{name} must have the shape of q {q.shape}, got {jnp.shape(a)}")
+
+    p = None if pressure is None else jnp.asarray(pressure, dtype)
+    return _initial_states(plant, q, qd, p)
+
+
+def hydraulic_warm_start(plant: HydraulicPlant, controller: AffineController, q0: ArrayLike,
+                         qd0: ArrayLike | None = None, pressure0: ArrayLike | None = None
+                         ) -> Array:
+    """The valve commands ``(Nc, nv)`` that ``controller`` applies in its MJX rollout.
+
+    Args:
+        plant: a :func:`lqtjax.mjx.plants.hydraulic_plant`.
+        controller: the sampled law with gains ``(Nc+1, nv, n_meas)``, e.g. the §6 law of the
+            linear servo model's LQT plan (:func:`lqtjax.mjx.control.servo_controller`:
+            ``v_k = -Kp q_k + f_k``).
+        q0, qd0, pressure0: ``(nv,)`` initial state, as :func:`lqtjax.mjx.plants.rollout`.
+
+    Returns:
+        ``v_k`` (clipped at ``u_max``, as applied), ``k < Nc``: through :func:`hydraulic_step`
+        with ``controller.period`` from :func:`hydraulic_state` of the same initial state they
+        reproduce the closed-loop rollout at the samples. One MJX rollout (jitted).
+
+    Raises:
+        ValueError / TypeError: a plant that is not hydraulic, shapes as
+            :func:`lqtjax.mjx.plants.rollout`.
+    """
+    plant = _hydraulic(plant)
+    if not isinstance(controller, AffineController):
+        raise TypeError(f"controller must be an AffineController, got "
+                        f"{type(controller).__name__}")
+    n_sub = substeps(controller.period, plant.dt)
+    out = _rollout(plant, controller, q0, qd0, pressure0)
+    n = controller.feedforward.shape[0] - 1
+    return out.u[: n * n_sub : n_sub]  # row j n_sub holds the command of sample j
+
+
+def valve_limits(plant: HydraulicPlant) -> tuple[Array, Array] | None:
+    """``(-u_max, u_max)``, each ``(nv,)``, the plant's valve limits for ``lqt.ilqt``'s
+    ``u_limits`` (None where the plant has none)."""
+    plant = _hydraulic(plant)
+    if plant.u_max is None:
+        return None
+    hi = jnp.full((plant.model.nv,), plant.u_max, plant.data.qpos.dtype)
+    return -hi, hi
+
+
+@jax.jit
+def _initial_states(plant: HydraulicPlant, q: Array, qd: Array, pressure: Array | None) -> Array:
+    """:func:`hydraulic_state` of ``(..., nv)`` joint states (jitted as :data:`_sample_torque`)."""
+    def one(q, qd, *p):
+        s = plant.initial_state(q, qd, *(p or (None,)))
+        return jnp.concatenate([s.q, s.qd, s.actuator])
+
+    f, args = one, (q, qd) + (() if pressure is None else (pressure,))
+    for _ in range(q.ndim - 1):
+        f = jax.vmap(f)
+    return f(*args)
+
+
+#: jitted as :data:`_sample_torque`; ``jax.jit(mp.rollout)`` elsewhere shares its compiles
+_rollout = jax.jit(rollout)
