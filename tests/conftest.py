@@ -88,7 +88,8 @@ _FILE_SECONDS = {
     "mjx/test_mjx_plants.py": 43, "laws/test_laws.py": 42, "constrained/test_convergence.py": 36,
     "mjx/test_mjx_lqt.py": 36, "paper/test_paper_claims.py": 35, "mjx/test_torque_limits.py": 27,
     "core/test_decouple.py": 25, "cli/test_rest.py": 22, "core/test_solve_grad.py": 20,
-    "cli/test_time_scale.py": 20, "mjx/test_mjx_ilqt.py": 20, "core/test_ilqt.py": 20,
+    "cli/test_time_scale.py": 20, "mjx/test_mjx_ilqt.py": 20,
+    "mjx/test_mjx_ilqt_hydraulic.py": 20, "core/test_ilqt.py": 20,
 }
 
 

@@ -7,7 +7,8 @@
 :mod:`~lqtjax.mjx.torque_limits` -- hard joint-torque limits through inverse dynamics along the
 plan (the constrained solver with per-step boxes); :mod:`~lqtjax.mjx.ilqt` -- an arm driven by
 joint torques as a step function for ``lqt.ilqt`` (``mjx.step``), and its warm start by inverse
-dynamics of the computed-torque plan.
+dynamics of the computed-torque plan; the hydraulic arm with its load pressures likewise, warm
+started by a §6 law's rollout.
 
 May import: :mod:`lqtjax.core`, :mod:`lqtjax.plants`, :mod:`lqtjax.paths`,
 :mod:`lqtjax.constrained`, :mod:`lqtjax.laws`. Submodules load on first attribute access, so

@@ -183,8 +183,10 @@ def hydraulic_step(plant: HydraulicPlant, period: float | None = None, *,
             is JAX's tie value 0.5, which would halve the valve's effect in the linearisation.
 
     Returns:
-        The step function. Build it once per plant and period and pass the same object to
-        every :func:`lqtjax.ilqt` call: the compiled solve is keyed on it.
+        The step function, computing in the plant's dtype promoted with ``x``'s (a float64
+        plant steps a float32 ``x`` in float64; ``lqt.ilqt`` casts back). Build it once per
+        plant and period and pass the same object to every :func:`lqtjax.ilqt` call: the
+        compiled solve is keyed on it.
 
     Raises:
         ValueError: ``plant`` not a hydraulic plant, ``period`` not a positive multiple of
@@ -198,7 +200,9 @@ def hydraulic_step(plant: HydraulicPlant, period: float | None = None, *,
     m, n_meas, _ = plant.io_shape()
 
     def step(x: Array, u: Array) -> Array:
-        gain = jnp.zeros((m, n_meas), x.dtype)  # u = 0 y + u: the command itself
+        dtype = jnp.promote_types(x.dtype, plant.data.qpos.dtype)  # the plant's arithmetic
+        x, u = jnp.asarray(x, dtype), jnp.asarray(u, dtype)
+        gain = jnp.zeros((m, n_meas), dtype)  # u = 0 y + u: the command itself
 
         def one(_, s):
             _, qacc, v = plant.evaluate(s, gain, u, u, True)

@@ -69,7 +69,7 @@ def test_warm_start_reproduces_the_law_rollout():
     q0 = jnp.asarray(r[0])
     v0 = mi.hydraulic_warm_start(PLANT, ctrl, q0)
     assert v0.shape == (N, 3)
-    ro = ROLL(PLANT, ctrl, q0)
+    ro = ROLL(PLANT, ctrl, q0, None, None)  # the call of hydraulic_warm_start: one compile
     x = _state(ro)
     demand = np.einsum("kij,kj->ki", ctrl.gains[:N], x[:N, :3]) + ctrl.feedforward[:N]
     assert np.abs(demand).max() > PLANT.u_max  # the clip is exercised
@@ -139,17 +139,23 @@ def test_ilqt_on_the_hydraulic_arm():
     rc, q0 = jnp.asarray(r[::N_SUB]), jnp.asarray(r[0])
     x0 = mi.hydraulic_state(PLANT, q0)
     D = mi.joint_output(PLANT)
+    free_step = mi.hydraulic_step(FREE, PERIOD)
+    sols = {}
     for plant, limits in ((FREE, None), (PLANT, mi.valve_limits(PLANT))):
         ctrl = mc.servo_controller(plant, r, mp.TR400_JOINTS, "lqt_simplified", period=PERIOD)
         v0 = mi.hydraulic_warm_start(plant, ctrl, q0)
-        step = mi.hydraulic_step(plant, PERIOD, saturate=False)
-        sol = lqt.ilqt(step, W, rc, x0, v0, output=D, u_limits=limits)
+        step = free_step if limits is None else mi.hydraulic_step(plant, PERIOD, saturate=False)
+        sol = sols[plant.u_max] = lqt.ilqt(step, W, rc, x0, v0, output=D, u_limits=limits)
         assert int(sol.status) == I.CONVERGED, sol.status
-        J = jax.jit(jax.value_and_grad(_true_cost(plant, W, rc, q0)))
+        # the gradient through the plant without the clip (every iterate is inside the box;
+        # at a limit the clip's derivative is JAX's tie value 0.5, not the one-sided 1)
+        J = jax.jit(jax.value_and_grad(_true_cost(FREE, W, rc, q0)))
         J0, g0 = J(v0)
         J1, g1 = J(sol.u)
         assert float(J1) < float(J0)
         np.testing.assert_allclose(float(J1), float(sol.cost), rtol=1e-10)
+        np.testing.assert_allclose(float(jax.jit(_true_cost(plant, W, rc, q0))(sol.u)),
+                                   float(sol.cost), rtol=1e-10)  # the clipped plant agrees
         if limits is None:
             assert float(jnp.linalg.norm(g1)) < 1e-6 * float(jnp.linalg.norm(g0))
         else:
@@ -159,9 +165,8 @@ def test_ilqt_on_the_hydraulic_arm():
             g = np.asarray(g1)
             proj = np.where((u >= plant.u_max) & (g < 0) | (u <= -plant.u_max) & (g > 0), 0, g)
             assert np.linalg.norm(proj) < 1e-6 * float(jnp.linalg.norm(g0))
-    s32 = lqt.ilqt(mi.hydraulic_step(FREE, PERIOD), lqt.Weights(*(None if w is None else
-                   jnp.asarray(w, jnp.float32) for w in W)), rc.astype(jnp.float32),
-                   x0.astype(jnp.float32), v0.astype(jnp.float32), output=D)
-    assert s32.u.dtype == jnp.float32
-    s64 = lqt.ilqt(mi.hydraulic_step(FREE, PERIOD), W, rc, x0, v0, output=D)
-    np.testing.assert_allclose(float(s32.cost), float(s64.cost), rtol=1e-3)
+    f32 = lambda a: None if a is None else jnp.asarray(a, jnp.float32)  # noqa: E731
+    s32 = lqt.ilqt(free_step, lqt.Weights(*map(f32, W)), f32(rc), f32(x0), f32(v0),
+                   output=f32(D))
+    assert s32.u.dtype == jnp.float32 and int(s32.status) in (I.CONVERGED, I.MAX_ITER)
+    np.testing.assert_allclose(float(s32.cost), float(sols[None].cost), rtol=1e-3)
