@@ -190,7 +190,7 @@ def hydraulic_step(plant: HydraulicPlant, period: float | None = None, *,
 
     Raises:
         ValueError: ``plant`` not a hydraulic plant, ``period`` not a positive multiple of
-            ``dt``.
+            ``dt``; the step itself: ``x`` not ``(3 nv,)`` or ``u`` not ``(nv,)``.
     """
     plant = _hydraulic(plant)
     if not saturate and plant.u_max is not None:
@@ -200,7 +200,11 @@ def hydraulic_step(plant: HydraulicPlant, period: float | None = None, *,
     m, n_meas, _ = plant.io_shape()
 
     def step(x: Array, u: Array) -> Array:
-        dtype = jnp.promote_types(x.dtype, plant.data.qpos.dtype)  # the plant's arithmetic
+        if jnp.shape(x) != (3 * nv,) or jnp.shape(u) != (nv,):
+            raise ValueError(f"hydraulic step: x must have shape ({3 * nv},) ([q; q'; p_L] of "
+                             f"the {nv}-joint arm) and u ({nv},) (valve commands), got "
+                             f"{jnp.shape(x)} and {jnp.shape(u)}")
+        dtype = jnp.promote_types(jnp.result_type(x), plant.data.qpos.dtype)  # the plant's
         x, u = jnp.asarray(x, dtype), jnp.asarray(u, dtype)
         gain = jnp.zeros((m, n_meas), dtype)  # u = 0 y + u: the command itself
 

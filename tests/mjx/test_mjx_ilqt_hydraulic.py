@@ -104,6 +104,14 @@ def test_bad_input():
         mi.hydraulic_step(ct)
     with pytest.raises(ValueError, match="multiple of the plant step"):
         mi.hydraulic_step(PLANT, 0.0025)
+    step = mi.hydraulic_step(PLANT)
+    with pytest.raises(ValueError, match=r"x must have shape \(9,\).*got \(6,\) and \(3,\)"):
+        jax.eval_shape(step, jnp.zeros(6), jnp.zeros(3))
+    with pytest.raises(ValueError, match=r"u \(3,\) \(valve commands\), got \(9,\) and \(2,\)"):
+        step(jnp.zeros(9), jnp.zeros(2))
+    with pytest.raises(ValueError, match=r"x must have shape \(9,\)"):
+        lqt.ilqt(step, lqt.Weights(1.0, 1.0), jnp.zeros((4, 3)), jnp.zeros(6), jnp.zeros((3, 3)),
+                 output=jnp.eye(3, 6))
     with pytest.raises(ValueError, match=r"q must have shape \(\.\.\., 3\)"):
         mi.hydraulic_state(PLANT, np.zeros(2))
     with pytest.raises(ValueError, match="pressure must have the shape of q"):
