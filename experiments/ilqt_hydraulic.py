@@ -32,8 +32,9 @@ valve clipped) over the window: RMS and largest joint error norm over the 1 ms r
 the largest came), iLQT's cost ``J`` of the rollout (its weights, the applied commands), the
 share of controller samples whose demanded valve command (before the clip) exceeds ``u_max`` on
 some joint, the peak demand; iLQT's iterations, status and solve time (second call; the first
-compiles) beside the linear law's controller + rollout time in the same run. Prints a table,
-writes JSON::
+compiles) beside the linear law's controller + rollout time in the same run; and the (41)-(43)
+law's static offset (the reference held at each path's start: gravity against the P loop).
+Prints a table, writes JSON::
 
     python experiments/ilqt_hydraulic.py [--out results/ilqt_hydraulic.json] [--paths 2]
         [--speeds 0.5 1 2] [--duration 2] [--u-max 1]
@@ -166,6 +167,12 @@ def main(argv=None):
         step, W, rc, x0, v0, output=mi.joint_output(plant), u_limits=mi.valve_limits(plant),
         settings=lqt.ILQTSettings(max_iter=0)).cost) / J0))
 
+    # the P loop's static offset under gravity: the (41)-(43) law holding each path's start
+    hold = jnp.broadcast_to(ref_ext[:, :1], ref_ext.shape)
+    ro_h = roll(cut(jax.vmap(lambda r: mc.servo_controller(
+        plant, r, mp.TR400_JOINTS, "lqt_simplified", period=args.period))(hold)), ref[:, 0])
+    offset = np.abs(np.asarray(ro_h.q[:, -1] - hold[:, 0])).max(0)  # per joint, at the end
+
     table = {}
     for i, s in enumerate(args.speeds):
         sl = slice(i * B, (i + 1) * B)
@@ -175,7 +182,8 @@ def main(argv=None):
     results = {"args": vars(args), "machine": platform.platform(), "kp": kp.tolist(),
                "speeds_rad_s": [PAPER_SPEED * s for s in args.speeds], "table": table,
                "ilqt_first_call_s": times[0], "ilqt_plan_vs_rollout_max_abs_rad": plan_gap,
-               "warm_start_cost_vs_law_rollout_max_rel": cost_gap}
+               "warm_start_cost_vs_law_rollout_max_rel": cost_gap,
+               "law_static_offset_rad": offset.tolist()}
     print(f"\nhydraulic arm, {B} held-out paths per speed, N = {n} at {args.period * 1e3:g} ms, "
           f"valve limit {args.u_max:g}; times per batch of {S * B} (iLQT first call "
           f"{times[0]:.0f} s)")
@@ -189,6 +197,8 @@ def main(argv=None):
                   f"{r['peak_valve']:>9.3f}{r['time_s']:>8.2f}  {it}")
     print(f"iLQT plan vs its P-feedback rollout: max |dq| = {plan_gap:.2e} rad; warm start's "
           f"cost vs the (41)-(43) rollout's: max rel. diff. {cost_gap:.1e}")
+    print("the (41)-(43) law holding each path's start: offset after the window, largest over "
+          f"the paths, per joint: {np.round(1e3 * offset, 2).tolist()} mrad")
     if args.out:
         save_json(args.out, results)
         print(f"\nwrote {args.out}")
