@@ -42,8 +42,10 @@ Feasibility need not be monotone in each ``s_i`` (neighbouring segments interact
 returns the best timing it verified, not a proven optimum. The retimed times are the
 reference's: the deviation bound is geometric, so the trajectory may pass a waypoint a little
 before or after its ``t'_i`` (a slow segment lends time to a fast neighbour); the duration to
-rest on the last waypoint is exact. Cost per path: ``steps + rounds +
-2`` warm-started ADMM solves on the one factorisation.
+rest on the last waypoint is exact. Cost per path: ``steps + rounds`` warm-started ADMM
+solves on the one factorisation (the compacted search, ``compact=True``: one more for a path
+whose every halving was feasible, the probe at ``s = 1``, and one for a path of no feasible
+probe; the former ``vmap`` of the whole search: ``steps + rounds + 2``).
 """
 
 from __future__ import annotations
@@ -54,11 +56,11 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array, lax
+from jax import Array
 from jax.typing import ArrayLike
 
-from lqtjax.constrained.admm import _path_solve, _prepare, _rhos, _solution
-from lqtjax.constrained.factor import _factor, _scales
+from lqtjax.constrained.admm import _prepare, _solution
+from lqtjax.constrained.factor import _scales
 from lqtjax.constrained.limits import arrival
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
@@ -69,6 +71,7 @@ from lqtjax.constrained.problem import (
     cold_start,
     verdict,
 )
+from lqtjax.constrained.search import _search, _search_lanes, resample, retime
 from lqtjax.core.system import LinearSystem, rest_state
 from lqtjax.core.weights import Weights
 
@@ -99,31 +102,6 @@ class SegmentTiming(NamedTuple):
     reference: Array
     deviation: Array
     solution: ConstrainedSolution
-
-
-def retime(times: ArrayLike, factors: ArrayLike) -> Array:
-    """``t'_0 = t_0``, ``t'_{i+1} = t'_i + s_i (t_{i+1} - t_i)``: ``(..., W)`` from ``times (...,
-    W)`` and ``factors (..., W-1)``."""
-    times, factors = jnp.asarray(times), jnp.asarray(factors)
-    d = factors * jnp.diff(times, axis=-1)
-    return jnp.concatenate([times[..., :1], times[..., :1] + jnp.cumsum(d, axis=-1)], axis=-1)
-
-
-def resample(times: ArrayLike, points: ArrayLike, dt: float, n_steps: int) -> Array:
-    """Straight lines through timed waypoints on ``k dt``, ``k = 0..n_steps``: ``(N+1, p)``.
-
-    The same lines as :func:`lqtjax.paths.waypoints.sample` (NumPy, on the host) in
-    ``jax.numpy`` for one path (``vmap`` for a batch): the first point held before ``times[0]``,
-    the last after ``times[-1]``; a repeated time (a padding knot) takes the later point.
-    ``times (W,)`` nondecreasing, ``points (W, p)``, ``W >= 2``.
-    """
-    times, points = jnp.asarray(times), jnp.asarray(points)
-    t = dt * jnp.arange(n_steps + 1, dtype=points.dtype)
-    i = jnp.clip(jnp.searchsorted(times, t, side="right") - 1, 0, times.shape[0] - 2)
-    span = times[i + 1] - times[i]
-    frac = jnp.where(span > 0, (t - times[i]) / jnp.where(span > 0, span, 1.0), 1.0)
-    frac = jnp.clip(frac, 0.0, 1.0)[:, None]
-    return points[i] + frac * (points[i + 1] - points[i])
 
 
 def _check(points, times, s_max, steps, rounds, tol):
@@ -202,81 +180,12 @@ def _rest_limits(system, limits, points, times, real, N, batch, tol, dtype):
     return both, term.C, scale, (r_lo / scale, r_hi / scale)
 
 
-def _distances(y, w):
-    """Per sample the distance of ``y (K, p)`` to the polyline through ``w (W, p)``, and the
-    waypoint nearest to its closest point: ``(K,)``, ``(K,)`` int."""
-    a, d = w[:-1], w[1:] - w[:-1]
-    dd = jnp.sum(d * d, axis=-1)
-    v = y[:, None, :] - a
-    t = jnp.clip(jnp.sum(v * d, axis=-1) / jnp.where(dd > 0, dd, 1.0), 0.0, 1.0)  # (K, W-1)
-    dist = jnp.sqrt(jnp.sum((v - t[..., None] * d) ** 2, axis=-1))
-    j = jnp.argmin(dist, axis=-1)
-    near = j + (jnp.take_along_axis(t, j[:, None], axis=1)[:, 0] > 0.5)
-    return jnp.min(dist, axis=-1), near
-
-
-@jax.jit(static_argnames=("settings", "steps", "rounds", "N", "c_r"))
-def _search(system, W, rows, dt, points, times, real, x0, tgtN, warm, md, s_max, rest,
-            settings, steps, rounds, N, c_r):
-    rho, rhoN = _rhos(system, W, rows, dt, settings, N)
-    f = _factor(system, W, rows, rho, rhoN, dt, N)  # one factorisation: every probe, every path
-    k = jnp.arange(N)
-    S = points.shape[1] - 1
-    log_tol = 1e-6
-
-    def one(w, t, real, x0, tgt, w0, lo, hi, loN, hiN, md, r_lo, r_hi):
-        def probe(s, warm):
-            tp = retime(t, s)
-            r = resample(tp, w, dt, N)
-            k_end = jnp.ceil(tp[-1] / dt - 1e-9 * jnp.maximum(1.0, tp[-1] / dt))
-            on = (k >= k_end)[:, None]
-            b_lo = lo.at[:, -c_r:].set(jnp.where(on, r_lo, -jnp.inf))
-            b_hi = hi.at[:, -c_r:].set(jnp.where(on, r_hi, jnp.inf))
-            bounds = (b_lo, b_hi, loN.at[-c_r:].set(r_lo), hiN.at[-c_r:].set(r_hi))
-            out, viol = _path_solve(f, rows, W, system.D, dt, settings, r, x0, tgt, warm,
-                                    bounds)
-            dist, near = _distances(out.x @ system.D.T, w)
-            solved = verdict(out.status, viol)[0]
-            ok = solved & (jnp.max(dist) <= md)
-            far = (dist > md).astype(jnp.int32)
-            hit = jnp.zeros((S + 1,), jnp.int32).at[near].max(far) > 0
-            blamed = hit[:-1] | hit[1:]
-            return out, viol, ok, blamed, r, tp, k_end, jnp.max(dist)
-
-        def body(j, c):
-            lo1, hi1, lo_s, hi_s, warm, _ = c
-            phase1 = j <= steps
-            open_ = real & (jnp.log(hi_s) - jnp.log(lo_s) > log_tol)
-            mid2 = jnp.where(open_, jnp.sqrt(lo_s * hi_s), hi_s)
-            s = jnp.where(j == 0, jnp.ones_like(hi_s), jnp.where(
-                phase1, jnp.broadcast_to(jnp.sqrt(lo1 * hi1), hi_s.shape), mid2))
-            s = jnp.where(j == steps + rounds + 1, hi_s, jnp.where(real, s, 1.0))
-            res = probe(s, warm)
-            ok, blamed = res[2], res[3] & open_
-            blamed = jnp.where(jnp.any(blamed), blamed, open_)
-            lo1 = jnp.where(phase1 & ~ok, jnp.max(s), lo1)
-            hi1 = jnp.where(phase1 & ok, jnp.max(s), hi1)
-            hi_s = jnp.where(ok, s, hi_s)
-            lo_s = jnp.where(phase1 | ok, lo_s, jnp.where(blamed, s, lo_s))
-            warm = jax.tree.map(lambda a, b: jnp.where(ok, a, b), res[0].warm, warm)
-            return lo1, hi1, lo_s, hi_s, warm, res
-
-        one_ = jnp.ones((S,), dt.dtype)
-        shapes = jax.eval_shape(probe, one_, w0)  # the carry's last probe, never read before set
-        init = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shapes)
-        c = (jnp.ones_like(dt), s_max, one_, jnp.where(real, s_max, 1.0), w0, init)
-        _, hi1, _, hi_s, _, res = lax.fori_loop(0, steps + rounds + 2, body, c)
-        return (hi_s, hi1, *res)
-
-    bounds = (rows.lo, rows.hi, rows.loN, rows.hiN)
-    return jax.vmap(one)(points, times, real, x0, tgtN, warm, *bounds, md, *rest)
-
-
 def segment_scale(system: LinearSystem, weights: Weights, waypoints: ArrayLike,
                   times: ArrayLike, dt: float, limits: Limits, x0: ArrayLike | None = None, *,
                   n_steps: int | None = None, tol=1e-3, max_deviation=None,
                   s_max: float = 4.0, steps: int = 8, rounds: int = 10,
-                  settings: Settings = DEFAULT_SETTINGS) -> SegmentTiming:
+                  settings: Settings = DEFAULT_SETTINGS, compact: bool | None = None
+                  ) -> SegmentTiming:
     """Slow each waypoint segment of each path by its own smallest feasible factor.
 
     See the module docstring for the design and the search.
@@ -302,6 +211,13 @@ def segment_scale(system: LinearSystem, weights: Weights, waypoints: ArrayLike,
         steps: halvings of the common factor (phase 1): within ``s_max**(2**-steps)``.
         rounds: per-segment bisection rounds (phase 2).
         settings: :class:`Settings` of the ADMM.
+        compact: run the search probe by probe, each through
+            :func:`lqtjax.constrained.lanes.solve_lanes` (the finished paths left out of the
+            next rounds), the ``s = 1`` probe after the common factor's halvings and only for
+            the paths whose every halving was feasible, and the last feasible probe's solution
+            kept instead of a final re-solve; default ``True`` unless ``settings.unrolled``.
+            ``False``: the former search, one ``vmap`` of ``steps + rounds + 2`` probes (the
+            same factors where feasibility is monotone).
 
     Returns:
         :class:`SegmentTiming`.
@@ -337,8 +253,11 @@ def segment_scale(system: LinearSystem, weights: Weights, waypoints: ArrayLike,
     md = jnp.broadcast_to(jnp.asarray(jnp.inf if max_deviation is None else max_deviation,
                                       dtype), batch).reshape(B)
     tt = jnp.asarray(t_np, dtype).reshape(B, Wn)
+    if compact is None:
+        compact = not settings.unrolled
     with jax.default_matmul_precision("highest"):
-        s, common, out, viol, _, _, r, tp, k_end, dev = _search(
+        search = _search_lanes if compact else _search
+        s, common, out, viol, *_, r, tp, k_end, dev = search(
             pr.system, pr.W, rows, jnp.asarray(dt, dtype), flat, tt,
             jnp.asarray(real).reshape(B, Wn - 1), pr.x0, pr.tgtN,
             cold_start(rows, B, N, dtype, settings), md, jnp.asarray(s_max, dtype), rest,

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array, lax
 from jax.typing import ArrayLike
 
-from lqtjax.constrained.admm import _bounds, _one_dt, _prepare, _solution
+from lqtjax.constrained import lanes
+from lqtjax.constrained.admm import _bounds, _one_dt, _prepare, _rhos, _solution
+from lqtjax.constrained.factor import _factor
 from lqtjax.constrained.limits import arrival
 from lqtjax.constrained.problem import (
     DEFAULT_SETTINGS,
@@ -26,7 +29,8 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
                limits: Limits, x0: ArrayLike | None = None, *, tol=1e-3,
                max_deviation: float | None = None, deviation: str = "time",
                s_max: float = 8.0, steps: int = 10,
-               settings: Settings = DEFAULT_SETTINGS) -> ConstrainedSolution:
+               settings: Settings = DEFAULT_SETTINGS, compact: bool | None = None
+               ) -> ConstrainedSolution:
     """Slow each path down by the smallest factor ``s >= 1`` that makes its timing feasible.
 
     The reference keeps its samples and its period becomes ``s dt`` (the path stretched in time
@@ -46,6 +50,19 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     ``feasible = False``. Each probe is warm-started from the last feasible one (its ADMM
     variables and its rung of the ρ ladder).
 
+    ``compact`` (default ``True`` unless ``settings.unrolled``) runs the search probe by probe
+    on the host, each probe's ADMM through :func:`lqtjax.constrained.lanes.solve_lanes` (the
+    batch in rounds, the finished paths left out of the next: under ``vmap`` a loop runs until
+    its slowest path), one factorisation per distinct factor of a probe (paths of the same
+    bisection history share their midpoints), and two probes fewer: ``s = 1`` is probed after
+    the bisection and only for the paths whose every probe was feasible (the others cannot
+    end at 1 when feasibility is monotone in ``s``), and the result is the last feasible
+    probe's solution, not a re-solve at its factor (a solve at ``s_max`` only for the paths of
+    no feasible probe). ``False``: the former search, one ``vmap`` of ``steps + 2`` probes.
+    Both give the same factors where feasibility is monotone (``tests/constrained/
+    test_lanes.py``); a solution may differ within the stopping tolerance (the kept probe
+    against a warm re-solve at the same factor).
+
     Returns:
         :class:`ConstrainedSolution` at the chosen factor (``scale``, per path).
     """
@@ -61,8 +78,11 @@ def time_scale(system: LinearSystem, weights: Weights, reference: ArrayLike, dt:
     pr = _prepare(system, weights, reference, dt, limits, x0, term)
     B, N = pr.r.shape[0], pr.r.shape[1] - 1
     md = jnp.inf if max_deviation is None else max_deviation
+    if compact is None:
+        compact = not settings.unrolled
     with jax.default_matmul_precision("highest"):
-        out, viol, s = _scaled(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
+        run = _scaled_lanes if compact else _scaled
+        out, viol, s = run(pr.system, pr.W, pr.rows, jnp.asarray(dt, pr.dtype), pr.r, pr.x0,
                                pr.tgtN, cold_start(pr.rows, B, N, pr.dtype, settings),
                                jnp.asarray(md, pr.dtype), jnp.asarray(s_max, pr.dtype),
                                settings, steps, geometric)
@@ -129,3 +149,72 @@ def _scaled(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps, 
         return out, viol, s
 
     return jax.vmap(one)(r, x0, tgtN, warm, _bounds(rows))
+
+
+@jax.jit(static_argnames=("settings", "N"))
+def _factors_at(system, W, rows, dt, sc, settings, N):
+    """One factorisation (the ρ ladder at ``sc dt``) per factor ``sc (V,)``: leading axis V."""
+    def one(sc):
+        rho, rhoN = _rhos(system, W, rows, dt * sc, settings, N)
+        return _factor(system, W, rows, rho, rhoN, dt * sc, N)
+
+    return jax.vmap(one)(sc)
+
+
+@jax.jit(static_argnames=("geometric",))
+def _judge(status, viol, x, D, r, md, active, geometric):
+    return _found(status, viol) & _deviation_ok(x @ D.T, r, md, geometric) & active
+
+
+@jax.jit
+def _keep(ok, new, old):
+    return jax.tree.map(lambda a, b: jnp.where(ok.reshape(ok.shape + (1,) * (a.ndim - 1)), a, b),
+                        new, old)
+
+
+def _scaled_lanes(system, W, rows, dt, r, x0, tgtN, warm, md, s_max, settings, steps,
+                  geometric):
+    """:func:`_scaled`'s bisection with every probe a batched solve that compacts its lanes
+    (:func:`lqtjax.constrained.lanes.solve_lanes`), one factorisation per distinct factor of
+    the probe (the bisection's midpoints are shared by the paths of the same history), the
+    solution of the last feasible probe kept (no re-solve at the end), and ``s = 1`` probed
+    last, only for the paths whose every probe was feasible (and ``s_max`` for those of none)."""
+    B, N = r.shape[0], r.shape[1] - 1
+    bounds, menu = _bounds(rows), lanes.sizes(B, 1)
+
+    def solve_at(sc, w, active):
+        sc_np = np.asarray(sc)
+        vals, inv = np.unique(sc_np[active], return_inverse=True)
+        V = min(v for v in menu if v >= vals.size)
+        f = _factors_at(system, W, rows, dt, jnp.asarray(np.resize(vals, V), dt.dtype),
+                        settings, N)
+        index = np.zeros((B,), np.int32)
+        index[active] = inv.ravel()
+        sc = jnp.asarray(sc_np, dt.dtype)
+        out, viol = lanes.solve_lanes(f, rows, W, system.D, dt * sc, settings, r, x0, tgtN, w,
+                                      bounds, f_index=index, active=active)
+        ok = _judge(out.status, viol, out.x, system.D, r, md, jnp.asarray(active), geometric)
+        return (out._replace(aa=None), viol), ok
+
+    def merge(ok, new, best):
+        return new if best is None else _keep(ok, new, best)
+
+    everyone = np.ones((B,), bool)
+    lo, hi = jnp.ones((B,), dt.dtype), jnp.broadcast_to(s_max, (B,))
+    w, best, found = warm, None, np.zeros((B,), bool)
+    for _ in range(steps):
+        mid = jnp.sqrt(lo * hi)
+        res, ok = solve_at(mid, w, everyone)
+        w, best = _keep(ok, res[0].warm, w), merge(ok, res, best)
+        lo, hi = jnp.where(ok, lo, mid), jnp.where(ok, mid, hi)
+        found |= np.asarray(ok)
+    ok1 = jnp.zeros((B,), bool)
+    first = np.asarray(lo) == 1.0  # every probe feasible (or none made): try s = 1
+    if first.any():
+        res, ok1 = solve_at(jnp.ones((B,), dt.dtype), w, first)
+        best = merge(ok1, res, best)
+    last = ~np.asarray(ok1) & ~found  # no feasible probe: the solution at s_max
+    if last.any():
+        res, _ = solve_at(hi, w, last)
+        best = merge(jnp.asarray(last), res, best)
+    return *best, jnp.where(ok1, 1.0, hi)
