@@ -12,8 +12,15 @@ per-axis |v|, |a|, |j| for every method:
   :func:`lqtjax.constrained.time_scale` choosing per path the smallest slow-down under which the
   limits hold, the path ends at rest on the last waypoint, and the distance to the polyline
   (``--deviation path``, default; ``time``: the time-aligned tracking error) stays below
-  ``--max-deviation``; at B = 1 (one path per call) and at B = ``--batch`` (one
-  call for the whole batch).
+  ``--max-deviation``; and with :func:`lqtjax.constrained.segment_scale` (a factor per
+  waypoint segment: the waypoints timed at path speed ``vmax``, retimed, on the fixed ``dt``
+  grid, at rest on the last waypoint); each at B = 1 (one path per call, compiled once) and at
+  B = ``--batch`` (one call for the whole batch: the per-path time is the call's run time over
+  B, the compile time the first call's less the second's).
+
+Durations are also given as the ratio to Ruckig's (rest-to-rest segments, time-optimal per
+segment: an upper bound of the waypoint-passing optimum), the mean over paths of the per-path
+ratio (``x ruckig``; the batched rows against Ruckig on all their paths).
 
 Measured per path, from the sampled trajectories: duration (time to stay within 1e-3 of the
 last waypoint), largest relative violation of the v/a limits and of the jerk limit (jerk by
@@ -21,6 +28,7 @@ finite differences of the acceleration for the peers, u for lqtjax), deviation f
 polyline (max and RMS of the distance of the samples to it), peak |jerk|, compute time.
 
     python experiments/limits_vs_peers.py --out results [--paths 8] [--batch 1024]
+        [--methods time_scale,segment_scale]
 """
 
 from __future__ import annotations
@@ -129,6 +137,24 @@ def run_toppra(wp, lim, dt):
     return t, jt(t), jt(t, 1), a, np.diff(a, axis=0) / np.diff(t)[:, None], compute
 
 
+def ruckig_duration(wp, lim):
+    """The sum of Ruckig's rest-to-rest segment durations through ``wp (W, p)`` (no sampling)."""
+    from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+    dof = wp.shape[1]
+    otg, inp = Ruckig(dof), InputParameter(dof)
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = ([lim[k]] * dof for k in "vaj")
+    inp.synchronization = Synchronization.Phase
+    total = 0.0
+    for w0, w1 in itertools.pairwise(wp):
+        inp.current_position, inp.target_position = w0.tolist(), w1.tolist()
+        traj = Trajectory(dof)
+        if otg.calculate(inp, traj) not in (Result.Working, Result.Finished):
+            raise RuntimeError("ruckig failed")
+        total += traj.duration
+    return total
+
+
 def lqtjax_problem(wps, lim, dt):
     dof = wps.shape[-1]
     lengths = np.linalg.norm(np.diff(wps, axis=1), axis=-1).sum(-1)
@@ -139,11 +165,26 @@ def lqtjax_problem(wps, lim, dt):
     return system, limits, refs, lqt.rest_state(system, refs[:, 0])
 
 
-def run_lqtjax(system, limits, refs, x0, dt, max_dev, steps, deviation):
+def waypoint_times(wps, speed):
+    """``(B, W)`` times of the waypoints ``(B, W, p)`` along their polylines at ``speed``."""
+    seg = np.linalg.norm(np.diff(wps, axis=1), axis=-1)
+    return np.concatenate([np.zeros((len(seg), 1)), np.cumsum(seg, axis=-1)], -1) / speed
+
+
+def run_lqtjax(method, problem, sl, args):
+    """One call of ``method`` on the paths ``sl`` of ``problem``; returns (solution, seconds)."""
+    system, limits, refs, x0, wps, times, n_steps = problem
     W = lqt.Weights(Q=1e4, P=1e-2)
     t0 = time.perf_counter()
-    sol = C.time_scale(system, W, refs, dt, limits, x0, max_deviation=max_dev, steps=steps,
-                       deviation=deviation, settings=SETTINGS)
+    if method == "time_scale":
+        sol = C.time_scale(system, W, refs[sl], args.dt, limits, x0[sl],
+                           max_deviation=args.max_deviation, steps=args.steps,
+                           deviation=args.deviation, settings=SETTINGS)
+    else:
+        sol = C.segment_scale(system, W, wps[sl], times[sl], args.dt, limits, x0[sl],
+                              n_steps=n_steps, max_deviation=args.max_deviation,
+                              s_max=args.s_max, steps=args.seg_steps, rounds=args.rounds,
+                              settings=SETTINGS).solution
     jax.block_until_ready(sol.x)
     return sol, time.perf_counter() - t0
 
@@ -157,12 +198,15 @@ def lqtjax_metrics(sol, i, wp, lim, dt, dof):
     return m, (t, x[:, :dof], x[:, dof:2 * dof], u)
 
 
-def summarise(rows, compute_per_path):
+def summarise(rows, compute_per_path, ruckig=None):
     keys = ("duration", "violation_va", "violation_j", "dev_max", "dev_rms", "peak_jerk")
     agg = {k: (float(np.max([r[k] for r in rows])) if k.startswith(("violation", "dev_max",
                                                                       "peak"))
                else float(np.mean([r[k] for r in rows]))) for k in keys}
     agg["compute_ms_per_path"] = 1e3 * compute_per_path
+    if ruckig is not None:  # mean and largest per-path ratio to Ruckig's duration
+        ratio = np.array([r["duration"] for r in rows]) / np.asarray(ruckig[:len(rows)])
+        agg["x_ruckig"], agg["x_ruckig_max"] = float(ratio.mean()), float(ratio.max())
     if "feasible" in rows[0]:
         agg["feasible_fraction"] = float(np.mean([r["feasible"] for r in rows]))
         agg["mean_scale"] = float(np.mean([r["scale"] for r in rows]))
@@ -176,6 +220,7 @@ def run_case(name, spec, args):
     wps = np.asarray(lqt.references.random_waypoints(jax.random.key(spec["seed"]), B,
                                                      spec["n_wp"], dof))
     common = wps[:args.paths]
+    ruckig = np.array([ruckig_duration(wp, lim) for wp in wps])
     out, curves = {}, {}
     for peer, fn in (("ruckig", run_ruckig), ("toppra", run_toppra)):
         rows, comp = [], []
@@ -185,39 +230,52 @@ def run_case(name, spec, args):
             comp.append(c)
             if i == 0:
                 curves[peer] = (t, y, v, np.concatenate([j, j[-1:]]))
-        out[peer] = summarise(rows, float(np.mean(comp)))
+        out[peer] = summarise(rows, float(np.mean(comp)), ruckig)
     system, limits, refs, x0 = lqtjax_problem(wps, lim, args.dt)
-    run = lambda r, x: run_lqtjax(system, limits, r, x, args.dt, args.max_deviation,  # noqa: E731
-                                  args.steps, args.deviation)
-    _, compile_s = run(refs[:1], x0[:1])  # compile the B = 1 shapes
-    rows, times = [], []
-    for i in range(args.paths):
-        sol, s = run(refs[i:i + 1], x0[i:i + 1])
-        m, c = lqtjax_metrics(sol, 0, common[i], lim, args.dt, dof)
-        rows.append(m)
-        times.append(s)
-        if i == 0:
-            curves["lqtjax"] = c
-    out["lqtjax_B1"] = summarise(rows, float(np.mean(times)))
-    out["lqtjax_B1"]["first_call_s"] = compile_s
-    if args.batch > 1:
-        sol, s = run(refs[:args.batch], x0[:args.batch])  # first call: compile + run
-        rows = [lqtjax_metrics(sol, i, wps[i], lim, args.dt, dof)[0] for i in range(args.batch)]
-        out[f"lqtjax_B{args.batch}"] = summarise(rows, s / args.batch)
-        out[f"lqtjax_B{args.batch}"]["note"] = "compute includes the one compile"
+    times = waypoint_times(wps, lim["v"])
+    n_steps = int(np.ceil(args.s_max * times[:, -1].max() / args.dt - 1e-9))
+    problem = (system, limits, refs, x0, wps, times, n_steps)
+    for method in args.methods.split(","):
+        run = lambda sl, method=method: run_lqtjax(method, problem, sl, args)  # noqa: E731
+        _, compile_s = run(slice(0, 1))  # compile the B = 1 shapes
+        rows, took = [], []
+        for i in range(args.paths):
+            sol, s = run(slice(i, i + 1))
+            m, c = lqtjax_metrics(sol, 0, common[i], lim, args.dt, dof)
+            rows.append(m)
+            took.append(s)
+            if i == 0:
+                curves[method] = c
+        key = f"{method}_B1"
+        out[key] = summarise(rows, float(np.mean(took)), ruckig)
+        out[key]["first_call_s"] = compile_s
+        print(f"  {name} {key}: {1e3 * np.mean(took):.0f} ms/path", flush=True)
+        if args.batch > 1:
+            sl = slice(0, args.batch)
+            _, first = run(sl)  # compile + run
+            sol, s = run(sl)
+            rows = [lqtjax_metrics(sol, i, wps[i], lim, args.dt, dof)[0]
+                    for i in range(args.batch)]
+            key = f"{method}_B{args.batch}"
+            out[key] = summarise(rows, s / args.batch, ruckig)
+            out[key].update(run_s=s, compile_s=max(first - s, 0.0))
+            print(f"  {name} {key}: {1e3 * s / args.batch:.1f} ms/path, run {s:.1f} s, "
+                  f"compile {first - s:.1f} s", flush=True)
     return out, curves, common[0]
 
 
 def table(results):
-    head = (f"{'case':7} {'method':13} {'dur [s]':>8} {'viol v/a':>9} {'viol j':>9} "
-            f"{'dev max':>8} {'dev rms':>8} {'peak j':>8} {'ms/path':>9} {'feas':>5}")
+    head = (f"{'case':7} {'method':20} {'dur [s]':>8} {'x ruck':>7} {'viol v/a':>9} "
+            f"{'viol j':>9} {'dev max':>8} {'dev rms':>8} {'peak j':>8} {'ms/path':>9} "
+            f"{'feas':>5}")
     lines = [head, "-" * len(head)]
     for case, methods in results.items():
         for m, r in methods.items():
             feas = f"{r['feasible_fraction']:.2f}" if "feasible_fraction" in r else "-"
-            lines.append(f"{case:7} {m:13} {r['duration']:8.3f} {r['violation_va']:9.2e} "
-                         f"{r['violation_j']:9.2e} {r['dev_max']:8.4f} {r['dev_rms']:8.4f} "
-                         f"{r['peak_jerk']:8.1f} {r['compute_ms_per_path']:9.2f} {feas:>5}")
+            lines.append(f"{case:7} {m:20} {r['duration']:8.3f} {r.get('x_ruckig', 1.0):7.3f} "
+                         f"{r['violation_va']:9.2e} {r['violation_j']:9.2e} "
+                         f"{r['dev_max']:8.4f} {r['dev_rms']:8.4f} {r['peak_jerk']:8.1f} "
+                         f"{r['compute_ms_per_path']:9.2f} {feas:>5}")
     return "\n".join(lines)
 
 
@@ -270,13 +328,20 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results")
     ap.add_argument("--paths", type=int, default=8, help="paths every method solves")
-    ap.add_argument("--batch", type=int, default=1024, help="lqtjax batch size (0: skip)")
+    ap.add_argument("--batch", type=int, default=1024,
+                    help="lqtjax batch size (0 or 1: B = 1 rows only)")
     ap.add_argument("--dt", type=float, default=0.02)
     ap.add_argument("--max-deviation", type=float, default=0.05)
     ap.add_argument("--steps", type=int, default=4, help="bisection steps of time_scale")
     ap.add_argument("--deviation", default="path", choices=("path", "time"),
                     help="time_scale's deviation test: distance to the polyline or time-aligned")
     ap.add_argument("--cases", default="2d,6joint")
+    ap.add_argument("--methods", default="time_scale,segment_scale",
+                    help="lqtjax rows: time_scale (one factor a path), segment_scale (one a "
+                         "segment)")
+    ap.add_argument("--s-max", type=float, default=4.0, help="segment_scale's largest factor")
+    ap.add_argument("--seg-steps", type=int, default=6, help="segment_scale's common halvings")
+    ap.add_argument("--rounds", type=int, default=8, help="segment_scale's per-segment rounds")
     args = ap.parse_args(argv)
     results, curves, first = {}, {}, {}
     for case in args.cases.split(","):
