@@ -2,9 +2,10 @@
 
 The 6-joint case of ``limits_vs_peers.py`` (triple integrator per joint, |v| 2, |a| 6, |j| 60,
 4 random waypoints, path speed vmax, ``dt = 0.02``, ``Weights(Q=1e4, P=1e-2)``, its ``SETTINGS``,
-polyline deviation <= 0.05, ``steps`` bisection halvings). ``time_scale``'s search is replayed
-probe by probe on the host (the same calls as :func:`lqtjax.constrained.timing._scaled`, one
-jitted batched probe per step), which shows per probe the wall time, the ADMM iterations per
+polyline deviation <= 0.05, ``steps`` bisection halvings). ``time_scale``'s former search
+(``compact=False``: ``steps + 2`` probes in one ``vmap``) is replayed probe by probe on the
+host (the same calls as :func:`lqtjax.constrained.timing._scaled`, one jitted batched probe per
+step), which shows per probe the wall time, the ADMM iterations per
 path (mean and max: under ``vmap`` a ``while_loop`` runs until its slowest lane) and the
 statuses; the replay's factors are checked against ``time_scale``'s. Then the parts of one
 probe are timed alone: the per-path factorisation (``_rhos`` + ``_factor`` at ``s dt``: a
@@ -144,7 +145,8 @@ def main(argv=None):
     report = {"case": a.case, "batch": a.batch, "N": int(refs.shape[1] - 1), "steps": a.steps}
     # time_scale itself, and the replay
     ts = lambda: C.time_scale(system, W8, refs, dt, limits, x0, max_deviation=md,  # noqa: E731
-                              steps=a.steps, deviation="path", settings=SETTINGS).scale
+                              steps=a.steps, deviation="path", settings=SETTINGS,
+                              compact=False).scale
     s_ts, t_ts, first_ts = _time(ts, 1)
     pr = _prepare(system, W8, refs, dt, limits, x0, C.arrival(system, refs, 1e-3))
     with jax.default_matmul_precision("highest"):
