@@ -5,12 +5,19 @@ times its slowest path's iterations, whatever the others need (``experiments/ben
 B = 64: median 50 iterations, largest 1190). Here the loop of
 :func:`lqtjax.constrained.admm._path_solve` is split into its start, its *rounds* (ADMM checks
 up to the next polishing point, then one polishing attempt; without polishing, one check) and
-its end, and a batch runs ``chunk`` rounds at a time: after each chunk the unfinished paths are
-gathered into the smallest slice of a fixed menu of sizes (``B``, then ``B / 4``, ``B / 16``,
-... down to ``min_lanes``: static shapes, each compiled once) that holds them, and only that
-slice runs on; the results are scattered back. A path runs the operations of ``_path_solve``
-in the same order (the rounds of a chunk stop on the same tests), so each path's result is
-that of the uncompacted solve, up to the rounding of a different batch size.
+its end, and a batch runs ``chunk`` rounds at a time (without polishing, ``polish_every``
+iterations' worth of checks): after each chunk the unfinished paths are gathered into the
+smallest slice of a fixed menu of sizes (``B``, then ``B / 4``, ``B / 16``, ... down to
+``min_lanes``: static shapes, each compiled once) that holds them, and only that slice runs
+on; the results are scattered back. A path runs the operations of ``_path_solve`` in the same
+order (the rounds of a chunk stop on the same tests), so each path's result is that of the
+uncompacted solve up to rounding (another compilation of the same operations; a polishing
+attempt is a threshold test, so a path may stop one round earlier or later on the same
+solution, ``tests/constrained/test_lanes.py``). Paths may run on different factorisations
+(``f_index``: ``time_scale``'s factor per path) and a subset may be solved alone (``active``).
+
+The code duplicates ``_path_solve``'s ``outer`` and ``round_`` (the loop there cannot be
+resumed from an iterate): a change to that loop must be made here too.
 
 The cost is one host round trip per chunk (the count of unfinished paths picks the slice) and
 a gather and a scatter of the iterate (its Anderson memory included) per chunk.
