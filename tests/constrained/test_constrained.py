@@ -1,5 +1,6 @@
 """Constrained LQT (lqtjax.constrained) against a dense QP solved by a primal-dual interior
-point method in numpy, exact ZOH matrices from scipy, and finite differences."""
+point method in numpy (tests/dense_qp.py), exact ZOH matrices from scipy, and finite
+differences."""
 
 import os
 
@@ -7,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from dense_qp import dense_qp as _dense_qp
 from exact import zoh_np
 
 import lqtjax as lqt
@@ -26,89 +28,6 @@ def _triple_integrator(dof, dtype=None):
     Z = jnp.zeros_like(I)
     return LinearSystem(jnp.block([[Z, I, Z], [Z, Z, I], [Z, Z, Z]]),
                         jnp.concatenate([Z, Z, I]), jnp.concatenate([I, Z, Z], axis=1))
-
-
-def _ipm(H, g, G, h, iters=200):
-    """min 1/2 u'Hu + g'u s.t. G u <= h: primal-dual interior point (dense, float64)."""
-    nu, nc = H.shape[0], G.shape[0]
-    u, s, lam = np.zeros(nu), np.maximum(h - G @ np.zeros(nu), 1.0), np.ones(nc)
-    for _ in range(iters):
-        rd, rp = H @ u + g + G.T @ lam, G @ u + s - h
-        mu = s @ lam / nc
-        if max(np.abs(rd).max(), np.abs(rp).max()) < 1e-13 and mu < 1e-14:
-            break
-        if mu < 1e-20:  # converged as far as rounding allows: further steps only drive s and
-            break       # lambda to underflow (0/0 in lam/s: a NaN, "singular matrix")
-        rhs_c = -s * lam + 0.1 * mu
-        Mk = H + G.T @ (G * (lam / s)[:, None])
-        try:
-            du = np.linalg.solve(Mk, -rd - G.T @ ((rhs_c + lam * rp) / s))
-        except np.linalg.LinAlgError:
-            # nearly parallel active rows (a terminal row on a final limit row) drive lam/s to
-            # 1e20 near the optimum; the Newton matrix is then singular in float64: stop there
-            if mu < 1e-10 and max(np.abs(rd).max(), np.abs(rp).max()) < 1e-8:
-                break
-            raise
-        ds = -rp - G @ du
-        dl = (rhs_c - lam * ds) / s
-        a = 1.0
-        for v, dv in ((s, ds), (lam, dl)):
-            neg = dv < 0
-            if neg.any():
-                a = min(a, 0.99 * np.min(-v[neg] / dv[neg]))
-        u, s, lam = u + a * du, s + a * ds, lam + a * dl
-    return u
-
-
-def _dense_qp(system, W, r, x0, dt, limits, terminal=None):
-    """The constrained problem written out as a dense QP in u (N m unknowns). The bounds may
-    be per step, ``(N or N+1, c)`` (the rows with Cu = 0 at k = N take the last)."""
-    A, B, D = (np.asarray(a) for a in system)
-    p, m = D.shape[0], B.shape[1]  # scalar weights (all these tests use)
-    Q, P = float(W.Q) * np.eye(p), float(W.P) * np.eye(m)
-    S = (0.0 if W.S is None else float(W.S)) * np.eye(p)
-    Ad, Bd = zoh_np(A, B, dt)
-    n, m = B.shape
-    N = r.shape[0] - 1
-    Phi = np.stack([np.linalg.matrix_power(Ad, k) for k in range(N + 1)])  # (N+1, n, n)
-    Gm = np.zeros((N + 1, n, N * m))
-    for k in range(1, N + 1):
-        Gm[k] = Ad @ Gm[k - 1]
-        Gm[k][:, (k - 1) * m:k * m] += Bd
-    xf = Phi @ x0
-    H, g = dt * np.kron(np.eye(N), P), np.zeros(N * m)
-    for k in range(N + 1):
-        w = dt * Q if k < N else S
-        Gy = D @ Gm[k]
-        H += Gy.T @ w @ Gy
-        g += Gy.T @ w @ (D @ xf[k] - r[k])
-    Cx, Cu, lo, hi = (np.asarray(a) for a in limits)
-    rows, off, los, his = [], [], [], []
-    for k in range(N):
-        Uk = np.zeros((m, N * m))
-        Uk[:, k * m:(k + 1) * m] = np.eye(m)
-        rows.append(Cx @ Gm[k] + Cu @ Uk)
-        off.append(Cx @ xf[k])
-        los.append(lo if lo.ndim == 1 else lo[k])
-        his.append(hi if hi.ndim == 1 else hi[k])
-    state = ~np.any(Cu != 0, axis=1)
-    rows.append(Cx[state] @ Gm[N])
-    off.append(Cx[state] @ xf[N])
-    los.append((lo if lo.ndim == 1 else lo[-1])[state])
-    his.append((hi if hi.ndim == 1 else hi[-1])[state])
-    if terminal is not None:
-        Ct, tgt, tlo, thi = (np.asarray(a) for a in terminal)
-        rows.append(Ct @ Gm[N])
-        off.append(Ct @ xf[N] - tgt)
-        los.append(tlo)
-        his.append(thi)
-    Ac, c0, lo_, hi_ = (np.concatenate(a) for a in (rows, off, los, his))
-    up, dn = np.isfinite(hi_), np.isfinite(lo_)
-    Gc = np.concatenate([Ac[up], -Ac[dn]])
-    hc = np.concatenate([hi_[up] - c0[up], c0[dn] - lo_[dn]])
-    u = _ipm(H, g, Gc, hc).reshape(N, m)
-    x = np.concatenate([xf[k][None] + (Gm[k] @ u.ravel())[None] for k in range(N + 1)])
-    return x, u
 
 
 def _sine_case(dtype=jnp.float64):

@@ -5,11 +5,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from dense_qp import tracking_cost
 from test_constrained import _dense_qp
 
 import lqtjax as lqt
 from lqtjax import constrained as C
-from lqtjax.core.discretize import zoh
 from lqtjax.paths.references import random_waypoint_paths
 
 
@@ -59,14 +59,7 @@ def test_issue_path_equals_the_dense_qp(issue_solutions):
     np.testing.assert_allclose(sol.u[0, :-1], u, atol=2e-2 * np.abs(u).max())
 
     def cost(u):
-        x = np.zeros(9)
-        Ad, Bd = (np.asarray(a) for a in zoh(system.A, system.B, 0.01))
-        J = 0.0
-        for k in range(u.shape[0]):
-            e = r0[k] - np.asarray(system.D) @ x
-            J += 0.01 / 2 * (1e4 * e @ e + u[k] @ u[k])
-            x = Ad @ x + Bd @ u[k]
-        return J
+        return tracking_cost(system, W, r0, np.zeros(9), 0.01, u)
 
     assert abs(cost(np.asarray(sol.u[0, :-1])) - cost(u)) <= 1e-3 * cost(u)
 
@@ -142,15 +135,6 @@ def test_limits_hold_between_the_samples_with_dt():
         C.derivative_limits(system, vmax=0.01, jmax=jmax, dt=dt)
 
 
-def _cost(u, r, D, Ad, Bd, dt, N, q=1e4):
-    x, J = np.zeros(Ad.shape[0]), 0.0
-    for k in range(N):
-        e = r[k] - D @ x
-        J += dt / 2 * (q * e @ e + u[k] @ u[k])
-        x = Ad @ x + Bd @ u[k]
-    return J
-
-
 FAMILIES = [(plant, axes, speed) for plant in ("double", "triple") for axes in (2, 3)
             for speed in (0.5, 1.0, 2.0, 4.0)]
 
@@ -173,7 +157,6 @@ def test_random_families_against_the_dense_qp(plant, axes, speed):
         sol = C.solve_constrained(system, W, r, dt, limits)
         assert not np.any(np.asarray(sol.status) == C.MAX_ITER), sol.iterations
         n = system.n_states
-        Ad, Bd = (np.asarray(a, float) for a in zoh(system.A, system.B, dt))
         for b in range(B):
             if not bool(sol.feasible[b]):
                 continue
@@ -192,9 +175,8 @@ def test_random_families_against_the_dense_qp(plant, axes, speed):
             tol = 1e-3 if dtype == jnp.float64 else 3e-3
             if bool(sol.polished[b]) and dtype == jnp.float64:  # the optimum, to rounding
                 np.testing.assert_allclose(u[:-1], u_qp, atol=1e-6 * np.abs(u_qp).max())
-            D = np.asarray(system.D, float)
-            c_qp = _cost(u_qp, rb, D, Ad, Bd, dt, N)
-            assert _cost(u[:-1], rb, D, Ad, Bd, dt, N) <= c_qp * (1 + tol) + 1e-9
+            c_qp = tracking_cost(sys64, W, rb, np.zeros(n), dt, u_qp)
+            assert tracking_cost(sys64, W, rb, np.zeros(n), dt, u[:-1]) <= c_qp * (1 + tol) + 1e-9
 
 
 @pytest.mark.long
