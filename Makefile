@@ -31,11 +31,15 @@ clean:
 	rm -rf results .pytest_cache .ruff_cache
 
 # property-based fuzzing against the independent oracles (tests/oracles.py), long profile:
-# 11,000 discrete and 1,200 continuous draws (>= 10,000 / 1,000 counted); summary in results/fuzz_report.json
+# 11,000 discrete and 1,200 continuous draws (>= 10,000 / 1,000 counted); summary in results/fuzz_report.json;
+# and the limit families of issue 19 against the dense QP (tests/constrained/test_fuzz_limits.py,
+# 120 draws of 6 paths, N up to 2000), summary in results/fuzz_limits_report.json
+FUZZ_FILES := tests/core/test_fuzz.py tests/constrained/test_fuzz_limits.py
 fuzz: $(VENV)/.installed
 	mkdir -p results
 	LQTJAX_FUZZ=long LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_REPORT=results/fuzz_report.json \
-		$(PY) -m pytest -q -s -p no:cacheprovider tests/core/test_fuzz.py -k "test_fuzz_ or summary"
+		LQTJAX_FUZZ_LIMITS_REPORT=results/fuzz_limits_report.json \
+		$(PY) -m pytest -q -s -p no:cacheprovider $(FUZZ_FILES) -k "test_fuzz_ or summary"
 
 # the same long profile split over FUZZ_JOBS processes (one shard each, own seeds), then merged
 FUZZ_JOBS ?= $(shell nproc)
@@ -44,14 +48,17 @@ fuzz-parallel: $(VENV)/.installed
 	seq 0 $$(($(FUZZ_JOBS) - 1)) | xargs -P $(FUZZ_JOBS) -I{} env LQTJAX_FUZZ=long \
 		LQTJAX_FUZZ_COLLECT=1 LQTJAX_FUZZ_SHARD={}/$(FUZZ_JOBS) \
 		LQTJAX_FUZZ_REPORT=results/fuzz/shard-{}.json \
-		$(PY) -m pytest -q -p no:cacheprovider tests/core/test_fuzz.py -k "test_fuzz_ or summary" \
+		LQTJAX_FUZZ_LIMITS_REPORT=results/fuzz/limits-shard-{}.json \
+		$(PY) -m pytest -q -p no:cacheprovider $(FUZZ_FILES) -k "test_fuzz_ or summary" \
 		> results/fuzz/log.txt 2>&1 || true
 	$(PY) tests/fuzz_merge.py results/fuzz_report.json results/fuzz/shard-*.json
+	$(PY) tests/fuzz_merge.py results/fuzz_limits_report.json results/fuzz/limits-shard-*.json
 
 # the long constrained-LQT tests (dense QP with terminal rows, random paths, time scaling, float32,
-# the random families of issue 19 against the dense QP, torque limits' infeasible timing)
+# the random families of issue 19 against the dense QP, their fuzzing in the medium profile,
+# torque limits' infeasible timing)
 test-limits: $(VENV)/.installed
-	LQTJAX_CONSTRAINED=full LQTJAX_LONG=1 $(PY) -m pytest -q -p no:cacheprovider \
+	LQTJAX_CONSTRAINED=full LQTJAX_LONG=1 LQTJAX_FUZZ=medium $(PY) -m pytest -q -p no:cacheprovider \
 		tests/constrained tests/mjx/test_torque_limits.py
 
 # every opt-in test kept out of the 15-minute default (limits, decoupled float32, the tuning
