@@ -36,6 +36,17 @@ from lqtjax.core.weights import Weights, as_matrices
 
 __all__ = ["row_curvatures", "solve_constrained"]
 
+# Polishing's multiplier refinements per factorisation where the penalty is capped (float32,
+# sigma ~87 instead of polish_sigma = 1e6). On experiments/limits_convergence.py's triple
+# integrator, 2 axes, 2x speed, N = 100, float32, the 3 refinements of the default left the
+# active final rows (k = N, nearly parallel to the stage rows at N - 1) 1e-3 off their bounds,
+# 5x the primal tolerance: those paths' attempts failed and the ADMM finished them (99th
+# percentile 1476 iterations; 10 refinements: 507; 20: 150). Refining only the last candidate
+# 20 times (the passes at 3) was worse (1476, polished share 0.94 -> 0.72): the exact
+# multipliers of a settled but wrong active set have wrong signs that the biased ones hid; the
+# passes need them to correct the set. float64 is unchanged (experiments/README.md)
+CAPPED_REFINE = 20
+
 
 def _pack(f, w: WarmStart) -> Array:
     """The ADMM's fixed-point variable of one path, ``ζ = z + y/ρ`` as a vector ``(d,)``: after
@@ -214,7 +225,11 @@ def _polished(f, rows, W, D, dt, s: Settings, r, ref, axis_name, c: _Iterate) ->
     mid = s.rho_ladder // 2
     unit, unitN = f.rho[mid] / s.rho, f.rhoN[mid] / s.rho
     sigma = min(s.polish_sigma, 0.03 / np.sqrt(np.finfo(c.x.dtype).eps))  # ~87 in float32
-    cand = polish.polish(f, rows, W, D, dt, ref, c.warm, unit, unitN, sigma, s.polish_refine,
+    # where the penalty is capped (float32) each refinement removes less of its bias, least on
+    # nearly parallel active rows (the final rows at N beside the stage rows at N - 1): at
+    # least CAPPED_REFINE refinements there (float64 keeps polish_refine)
+    refine = s.polish_refine if sigma >= s.polish_sigma else max(s.polish_refine, CAPPED_REFINE)
+    cand = polish.polish(f, rows, W, D, dt, ref, c.warm, unit, unitN, sigma, refine,
                          s.polish_passes)
     share = None if axis_name is None else partial(_peers, c, axis_name)
     prim, dual, st, _, sc = _check(f, rows, W, D, dt, s, r, cand.warm, cand.warm, cand.x,

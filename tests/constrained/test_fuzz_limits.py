@@ -28,8 +28,9 @@ Properties, per path (``classify``):
              feasible
   wrong      reported feasible but a bound off by more than FEASIBLE_VIOLATION, or the cost
              more than ``COST_TOL`` (relative) from the QP optimum's, or a polished float64
-             path more than ``POLISHED_COST_TOL`` in cost or ``POLISHED_U_TOL`` of its peak in
-             u from the optimum
+             path more than ``POLISHED_TOL`` off its bounds or above the optimum's cost
+  no_oracle  honest, but the oracle's interior point broke down (its Newton matrix singular
+             near a degenerate optimum): no cost check (counted, not a failure)
   ok         otherwise
 
 Profiles (``LQTJAX_FUZZ``, as tests/core/test_fuzz.py): ``fast`` (default; one float64 draw of
@@ -95,11 +96,12 @@ RESIDUAL_SLACK = {"float64": 1.05, "float32": 1.5}
 # second order in the dual one. Measured (the medium profile, see experiments/README.md):
 # float64 up to ..., float32 up to ...
 COST_TOL = {"float64": 1e-3, "float32": 3e-3}
-# A polished float64 path is the QP optimum to rounding: its cost equals the QP's to 1e-9; its
-# u is compared at 1e-4 of the peak, the oracle's own accuracy on a flat direction of the cost
-# (the interior point stops at complementarity 1e-14: seed 0 of the first float64 draw had
-# costs equal to 4e-15 and u 4e-6 of the peak apart)
-POLISHED_COST_TOL, POLISHED_U_TOL = 1e-9, 1e-4
+# A polished float64 path is the QP optimum to rounding: within its bounds to 1e-9 and its
+# cost at most 1e-9 (relative) above the QP's. Not compared in u: on the flat directions of
+# the cost the interior point (stopped at complementarity ~1e-15) is less accurate than the
+# polished solution (medium profile: polished paths 2e-4 to 6e-4 of the peak of u from the
+# oracle's with costs 5e-11 to 2e-9 *below* the oracle's, at violations ~1e-15)
+POLISHED_TOL = 1e-9
 VIOL_SAME = {"float64": 1e-9, "float32": 1e-5}  # sol.violation against the one recomputed here
 BAD = ("max_iter", "non_finite", "dishonest", "wrong")
 RECORDS: list[dict] = []
@@ -237,12 +239,8 @@ def classify(d, lim, r, x0, sol, b, kind):
     if status == C.PRIMAL_INFEASIBLE:
         why.append("primal infeasibility certificate on a feasible QP")
     sys1, lim1, index = _per_axis(d, lim)
-    qps, u_qp = [], np.zeros_like(u)
-    for i in range(d["axes"]):
-        states, _, _ = index(i)
-        qp = qp_matrices(sys1, W, r[:, i:i + 1], x0[states], DT, lim1)
-        qps.append(qp)
-        u_qp[:, i] = solve_qp(qp)[1][:, 0]
+    qps = [qp_matrices(sys1, W, r[:, i:i + 1], x0[index(i)[0]], DT, lim1)
+           for i in range(d["axes"])]
     if status == C.SOLVED:
         rp, rd = _residuals(d, lim, sol, b, x, u, qps, z_s, zN_s, s, state)
         rec.update(prim_ratio=rp, dual_ratio=rd)
@@ -255,6 +253,11 @@ def classify(d, lim, r, x0, sol, b, kind):
     if status == C.MAX_ITER:
         rec["class"] = "max_iter"
         return rec
+    try:
+        u_qp = np.concatenate([solve_qp(qp)[1] for qp in qps], axis=1)
+    except np.linalg.LinAlgError:  # the interior point broke down (a degenerate active set)
+        rec["class"] = "no_oracle"
+        return rec
     J, J_qp = tracking_cost(system64, W, r, x0, DT, u), sum(
         tracking_cost(sys1, W, r[:, i:i + 1], x0[index(i)[0]], DT, u_qp[:, i:i + 1])
         for i in range(d["axes"]))
@@ -266,9 +269,9 @@ def classify(d, lim, r, x0, sol, b, kind):
     if feasible and abs(J - J_qp) > COST_TOL[dtype] * J_qp:
         wrong.append(f"cost {J:.6g} against the QP's {J_qp:.6g}")
     if feasible and rec["polished"] and dtype == "float64" and (
-            u_err > POLISHED_U_TOL or abs(J - J_qp) > POLISHED_COST_TOL * J_qp):
-        wrong.append(f"polished: u {u_err:.2e} of its peak, cost {rec['cost_gap']:.2e} "
-                     "(relative) from the QP optimum")
+            viol > POLISHED_TOL or J > (1 + POLISHED_TOL) * J_qp):
+        wrong.append(f"polished: violation {viol:.2e}, cost {rec['cost_gap']:.2e} (relative) "
+                     "above the QP optimum's")
     rec["class"] = "wrong" if wrong else "ok"
     if wrong:
         rec["why"] = "; ".join(wrong)
@@ -307,20 +310,23 @@ def test_fuzz_limits(dtype):
 
 
 def test_the_oracle_separates_per_axis():
-    """The per-axis dense QPs of a 2-axis triple-integrator path (N = 30) equal the coupled
-    dense QP of the whole path: the separation the oracle relies on."""
-    d = {"plant": "triple", "axes": 2, "N": 30, "dtype": "float64", "seed": 5}
+    """The per-axis dense QPs of a 2-axis triple-integrator path (N = 60, the draw's fastest,
+    velocity, acceleration and jerk limits active) equal the coupled dense QP of the whole
+    path: the separation the oracle relies on."""
+    d = {"plant": "triple", "axes": 2, "N": 60, "dtype": "float64", "seed": 0}
     lim, r, x0, _, _ = make(d)
     system = _plant("triple", 2, jnp.float64)
-    x_full, u_full = solve_qp(qp_matrices(system, W, r[0], x0[0], DT,
+    x_full, u_full = solve_qp(qp_matrices(system, W, r[-1], x0[-1], DT,
                                           _limits(system, "triple", lim)))
     sys1, lim1, index = _per_axis(d, lim)
     for i in range(2):
         states = index(i)[0]
-        x1, u1 = solve_qp(qp_matrices(sys1, W, r[0][:, i:i + 1], x0[0][states], DT, lim1))
+        x1, u1 = solve_qp(qp_matrices(sys1, W, r[-1][:, i:i + 1], x0[-1][states], DT, lim1))
         np.testing.assert_allclose(u1[:, 0], u_full[:, i], atol=1e-7 * np.abs(u_full).max())
         np.testing.assert_allclose(x1, x_full[:, states], atol=1e-7 * np.abs(x_full).max())
-    assert np.abs(u_full).max() > 0.999 * lim[2]  # a limit is active (jerk)
+    peaks = [np.abs(x_full[:, 2:4]).max() / lim[0], np.abs(x_full[:, 4:]).max() / lim[1],
+             np.abs(u_full).max() / lim[2]]
+    assert min(peaks) > 0.999, peaks  # every limit is active
 
 
 def summarise(records):

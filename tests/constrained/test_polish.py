@@ -8,10 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_constrained import _dense_qp, _sine_case
+from dense_qp import tracking_cost
+from test_constrained import _dense_qp, _sine_case, full
 
+import lqtjax as lqt
 from lqtjax import constrained as C
 from lqtjax.constrained import admm, polish
+from lqtjax.paths.references import random_waypoint_paths
 
 EARLY = C.Settings(polish_start=10, polish_every=10)  # attempts from the first check on
 
@@ -43,11 +46,11 @@ def _arrays(arrays, dt_, settings):
     return f, rows, pr.W, D, dt_, r, ref_, rho[mid] / settings.rho, rhoN[mid] / settings.rho
 
 
-@jax.jit
-def _polish_and_check(data, warm, passes):
+@partial(jax.jit, static_argnames=("sigma", "refine"))
+def _polish_and_check(data, warm, passes, sigma=1e6, refine=3):
     """The polished candidate from ``warm`` and the stopping rule's status of it."""
     f, rows, W, D, dt, r, ref, unit, unitN = data
-    cand = polish.polish(f, rows, W, D, dt, ref, warm, unit, unitN, 1e6, 3, passes)
+    cand = polish.polish(f, rows, W, D, dt, ref, warm, unit, unitN, sigma, refine, passes)
     _, _, st, _, _ = admm._check(f, rows, W, D, dt, C.DEFAULT_SETTINGS, r, cand.warm,
                                  cand.warm, cand.x, cand.u, cand.zt, cand.ztN)
     return cand, st
@@ -121,3 +124,37 @@ def test_bad_polish_settings(sine):
                        (dict(polish_refine=-1), "polish_refine")):
         with pytest.raises(ValueError, match=match):
             C.solve_constrained(system, W, ref, dt, limits, settings=C.Settings(**bad))
+
+
+@full  # three float32 compiles
+def test_float32_candidate_is_refined_onto_its_bounds():
+    """Issue 19's float32 tail (triple integrator, 2 axes, 2x vmax, N = 100: path 15 of
+    experiments/limits_convergence.py's family, 700 iterations): with the penalty capped at
+    ~87 the candidate's active final rows (k = N, nearly parallel to the stage rows at N - 1)
+    stayed 5x the primal tolerance off their bounds after polish_refine = 3 multiplier updates,
+    so every attempt failed. From the ADMM point after 200 iterations, polishing with
+    admm.CAPPED_REFINE updates per factorisation (what float32 now gets) meets the stopping
+    rule; the default solve stops polished on the dense QP's optimum (cost within 3e-3)."""
+    system = lqt.systems.triple_integrator(2, dtype=jnp.float32)
+    limits = C.derivative_limits(system, vmax=0.8, amax=3.0, jmax=20.0)
+    ref = random_waypoint_paths(jax.random.PRNGKey(2100), 32, 5, 2, 0.01, 100, speed=1.6,
+                                extent=1.0, dtype=jnp.float32)[15]
+    W = lqt.Weights(Q=1e4, P=1.0)
+    admm_only = C.solve_constrained(system, W, ref[None], 0.01, limits,
+                                    settings=C.Settings(polish=False, max_iter=200))
+    data = _internals(system, W, ref, 0.01, limits, None)
+    w = jax.tree.map(lambda a: a[0], admm_only.warm)
+    sigma = 0.03 / float(np.sqrt(np.finfo(np.float32).eps))  # the float32 cap of _polished
+    _, st = _polish_and_check(data, w, 10, sigma=sigma)
+    assert int(st) != C.SOLVED
+    _, st = _polish_and_check(data, w, 10, sigma=sigma, refine=admm.CAPPED_REFINE)
+    assert int(st) == C.SOLVED
+    sol = C.solve_constrained(system, W, ref[None], 0.01, limits)
+    assert bool(sol.polished[0]) and bool(sol.feasible[0]) and int(sol.iterations[0]) <= 300
+    sys64 = lqt.LinearSystem(*(jnp.asarray(a, jnp.float64) for a in system))
+    lim64 = C.Limits(*(jnp.asarray(a, jnp.float64) for a in limits))
+    r64 = np.asarray(ref, float)
+    _, u = _dense_qp(sys64, W, r64, np.zeros(6), 0.01, lim64)
+    c_qp = tracking_cost(sys64, W, r64, np.zeros(6), 0.01, u)
+    c = tracking_cost(sys64, W, r64, np.zeros(6), 0.01, np.asarray(sol.u[0, :-1], float))
+    assert abs(c - c_qp) <= 3e-3 * c_qp
