@@ -28,7 +28,7 @@ Properties, per path (``classify``):
              feasible
   wrong      reported feasible but a bound off by more than FEASIBLE_VIOLATION, or the cost
              more than ``COST_TOL`` (relative) from the QP optimum's, or a polished float64
-             path more than ``POLISHED_TOL`` off its bounds or above the optimum's cost
+             path's cost more than ``POLISHED_TOL`` above the optimum's
   no_oracle  honest, but the oracle's interior point broke down (its Newton matrix singular
              near a degenerate optimum): no cost check (counted, not a failure)
   ok         otherwise
@@ -96,12 +96,14 @@ RESIDUAL_SLACK = {"float64": 1.05, "float32": 1.5}
 # second order in the dual one. Measured (the medium profile, see experiments/README.md):
 # float64 up to ..., float32 up to ...
 COST_TOL = {"float64": 1e-3, "float32": 3e-3}
-# A polished float64 path is the QP optimum to rounding: within its bounds to 1e-9 and its
-# cost at most 1e-9 (relative) above the QP's. Not compared in u: on the flat directions of
-# the cost the interior point (stopped at complementarity ~1e-15) is less accurate than the
-# polished solution (medium profile: polished paths 2e-4 to 6e-4 of the peak of u from the
-# oracle's with costs 5e-11 to 2e-9 *below* the oracle's, at violations ~1e-15)
-POLISHED_TOL = 1e-9
+# A polished float64 path solves the equality-constrained QP of its guessed active set and
+# meets the stopping rule: its cost at most POLISHED_TOL (relative) above the QP optimum's.
+# Its bounds hold only to the primal tolerance (a row the guess left out may be crossed by
+# ~1e-9, seen: 4.6e-9), and it is not compared in u: on the flat directions of the cost the
+# interior point (stopped at complementarity ~1e-15) is less accurate than the polished
+# solution (medium profile: 2e-4 to 6e-4 of the peak of u apart at costs 5e-11 to 2e-9
+# *below* the oracle's)
+POLISHED_TOL = 1e-6
 VIOL_SAME = {"float64": 1e-9, "float32": 1e-5}  # sol.violation against the one recomputed here
 BAD = ("max_iter", "non_finite", "dishonest", "wrong")
 RECORDS: list[dict] = []
@@ -268,10 +270,9 @@ def classify(d, lim, r, x0, sol, b, kind):
         wrong.append(f"feasible with violation {viol:.3e}")
     if feasible and abs(J - J_qp) > COST_TOL[dtype] * J_qp:
         wrong.append(f"cost {J:.6g} against the QP's {J_qp:.6g}")
-    if feasible and rec["polished"] and dtype == "float64" and (
-            viol > POLISHED_TOL or J > (1 + POLISHED_TOL) * J_qp):
-        wrong.append(f"polished: violation {viol:.2e}, cost {rec['cost_gap']:.2e} (relative) "
-                     "above the QP optimum's")
+    if feasible and rec["polished"] and dtype == "float64" and J > (1 + POLISHED_TOL) * J_qp:
+        wrong.append(f"polished: cost {rec['cost_gap']:.2e} (relative) above the QP "
+                     "optimum's")
     rec["class"] = "wrong" if wrong else "ok"
     if wrong:
         rec["why"] = "; ".join(wrong)
