@@ -87,23 +87,24 @@ STARTS = ("origin", "rest") if PROFILE == "fast" else ("origin", "rest", "rest",
 # eps_dual scale_d in the solver's dtype; recomputed here in float64 from the same x, u, z, y
 # the residuals differ by the solver's rounding only (float64: ~1e-13 of the scales; float32:
 # ~1e-6 of them, against tolerances of 1e-4 and 1e-3): a margin of 5 % (float64) and 50 %
-# (float32) on each tolerance
+# (float32) on each tolerance (medium profile: at most 0.69 (primal) and 0.86 (dual) of them)
 RESIDUAL_SLACK = {"float64": 1.05, "float32": 1.5}
 # The cost of a feasible path against the QP optimum's, relative (either side: the path may
 # cross a bound by up to FEASIBLE_VIOLATION). The stopping rule leaves the primal residual at
 # 1e-4 of the bounds and the dual residual at 1e-3 of the gradient's largest term; the cost
 # error is first order in the primal residual (the multipliers times the bound error) and
-# second order in the dual one. Measured (the medium profile, see experiments/README.md):
-# float64 up to ..., float32 up to ...
+# second order in the dual one. Measured (the medium profile, 24 draws, 114 solved paths):
+# |gap| up to 2.5e-5 (float64) and 6.5e-5 (float32); the tolerances of
+# test_convergence's families (1e-3, 3e-3) are kept, a 40x margin
 COST_TOL = {"float64": 1e-3, "float32": 3e-3}
 # A polished float64 path solves the equality-constrained QP of its guessed active set and
-# meets the stopping rule: its cost at most POLISHED_TOL (relative) above the QP optimum's.
-# Its bounds hold only to the primal tolerance (a row the guess left out may be crossed by
-# ~1e-9, seen: 4.6e-9), and it is not compared in u: on the flat directions of the cost the
-# interior point (stopped at complementarity ~1e-15) is less accurate than the polished
-# solution (medium profile: 2e-4 to 6e-4 of the peak of u apart at costs 5e-11 to 2e-9
-# *below* the oracle's)
-POLISHED_TOL = 1e-6
+# meets the stopping rule: its cost at most POLISHED_TOL (relative) above the QP optimum's
+# (medium profile: at most 2.4e-10 above, most below). Its bounds hold only to the primal
+# tolerance (a row the guess left out may be crossed: up to 9.1e-7 seen), and it is not
+# compared in u: on the flat directions of the cost the interior point (stopped at
+# complementarity ~1e-15) is less accurate than the polished solution (2e-4 to 6e-4 of the
+# peak of u apart at costs 5e-11 to 3e-9 *below* the oracle's)
+POLISHED_TOL = 1e-8
 VIOL_SAME = {"float64": 1e-9, "float32": 1e-5}  # sol.violation against the one recomputed here
 BAD = ("max_iter", "non_finite", "dishonest", "wrong")
 RECORDS: list[dict] = []
