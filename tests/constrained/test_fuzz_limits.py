@@ -332,8 +332,8 @@ def test_the_oracle_separates_per_axis():
 
 
 def summarise(records):
-    """Counts per class, and per family the iterations, polished share, largest cost gap,
-    residual ratios and violation."""
+    """Counts per class, and per family the iterations (of the feasible QPs), polished share,
+    largest cost gap, residual ratios and violation."""
     fam = defaultdict(list)
     for rec in records:
         fam[rec["family"]].append(rec)
@@ -344,7 +344,8 @@ def summarise(records):
 
     out = {}
     for key, recs in sorted(fam.items()):
-        it = np.array([r["iterations"] for r in recs])
+        # the iteration goal is on feasible QPs: the infeasible starts' certificates apart
+        it = np.array([r["iterations"] for r in recs if r["start"] != "outside"] or [0])
         out[key] = {"paths": len(recs), "classes": dict(Counter(r["class"] for r in recs)),
                     "statuses": dict(Counter(C.STATUS_NAMES[r["status"]] for r in recs)),
                     "median_it": float(np.median(it)), "p99_it": float(np.percentile(it, 99)),
