@@ -33,7 +33,8 @@ clean:
 # property-based fuzzing against the independent oracles (tests/oracles.py), long profile:
 # 11,000 discrete and 1,200 continuous draws (>= 10,000 / 1,000 counted); summary in results/fuzz_report.json;
 # and the limit families of issue 19 against the dense QP (tests/constrained/test_fuzz_limits.py,
-# 120 draws of 6 paths, N up to 2000), summary in results/fuzz_limits_report.json
+# 120 draws of 6 paths, N up to 2000, the QP solved up to N = 1000; not timed: hours, the dense
+# QP is O(N^3)), summary in results/fuzz_limits_report.json
 FUZZ_FILES := tests/core/test_fuzz.py tests/constrained/test_fuzz_limits.py
 fuzz: $(VENV)/.installed
 	mkdir -p results

@@ -29,15 +29,17 @@ Properties, per path (``classify``):
   wrong      reported feasible but a bound off by more than FEASIBLE_VIOLATION, or the cost
              more than ``COST_TOL`` (relative) from the QP optimum's, or a polished float64
              path's cost more than ``POLISHED_TOL`` above the optimum's
-  no_oracle  honest, but the oracle's interior point broke down (its Newton matrix singular
-             near a degenerate optimum): no cost check (counted, not a failure)
+  no_oracle  honest as far as checked, but no cost check: the oracle's interior point broke
+             down (its Newton matrix singular near a degenerate optimum), or N is beyond what
+             the dense QP serves in a fuzz loop (``ORACLE_N``, ``ORACLE_MAX_N``; counted, not
+             a failure)
   ok         otherwise
 
 Profiles (``LQTJAX_FUZZ``, as tests/core/test_fuzz.py): ``fast`` (default; one float64 draw of
 3 paths, the triple integrator with 3 axes, N = 100: the shapes test_convergence compiles; one
 compile, float32 only from medium up), ``medium`` (every plant and axes at N = 100 and 200, 12
 draws per dtype of 6 paths) and ``long`` (``make fuzz``: N = 100, 500, 1000, 2000, 60 draws
-per dtype; the oracle's interior point costs O(N^3) per axis).
+per dtype; the dense QP costs O(N^3) per axis: see ``ORACLE_N``).
 ``LQTJAX_FUZZ_COLLECT=1`` records every path and fails once at the end
 (``test_zz_limits_summary``); ``LQTJAX_FUZZ_LIMITS_REPORT=path`` writes the summary JSON
 (counts per class, per family the iterations, the polished share and the largest cost gap,
@@ -106,6 +108,11 @@ COST_TOL = {"float64": 1e-3, "float32": 3e-3}
 # peak of u apart at costs 5e-11 to 3e-9 *below* the oracle's)
 POLISHED_TOL = 1e-8
 VIOL_SAME = {"float64": 1e-9, "float32": 1e-5}  # sol.violation against the one recomputed here
+# The dense QP's cost per axis and path (2-core CPU, loaded, one BLAS thread): the matrices
+# and the interior point 0.8 + 6.3 s at N = 500, 5.2 + 49 s at N = 1000 (O(N^3)). Above
+# ORACLE_N only the first path of a draw gets the checks that need the QP's matrices (the
+# recomputed residuals, the cost), and above ORACLE_MAX_N none is solved (no cost check)
+ORACLE_N, ORACLE_MAX_N = 500, 1000
 BAD = ("max_iter", "non_finite", "dishonest", "wrong")
 RECORDS: list[dict] = []
 
@@ -241,6 +248,12 @@ def classify(d, lim, r, x0, sol, b, kind):
         return rec
     if status == C.PRIMAL_INFEASIBLE:
         why.append("primal infeasibility certificate on a feasible QP")
+    if d["N"] > ORACLE_N and b > 0:  # the cheap checks only (see ORACLE_N)
+        rec["class"] = ("dishonest" if why else "max_iter" if status == C.MAX_ITER else
+                        "no_oracle")
+        if why:
+            rec["why"] = "; ".join(why)
+        return rec
     sys1, lim1, index = _per_axis(d, lim)
     qps = [qp_matrices(sys1, W, r[:, i:i + 1], x0[index(i)[0]], DT, lim1)
            for i in range(d["axes"])]
@@ -255,6 +268,9 @@ def classify(d, lim, r, x0, sol, b, kind):
         return rec
     if status == C.MAX_ITER:
         rec["class"] = "max_iter"
+        return rec
+    if d["N"] > ORACLE_MAX_N:
+        rec["class"] = "no_oracle"
         return rec
     try:
         u_qp = np.concatenate([solve_qp(qp)[1] for qp in qps], axis=1)
