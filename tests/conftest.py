@@ -4,6 +4,13 @@ import os
 import sys
 from pathlib import Path
 
+# NumPy's BLAS on one thread (unless the caller set it): the dense-QP and SciPy oracles are
+# small matrices, and on the 2-core machine each xdist worker's OpenBLAS would otherwise start
+# a thread per core beside the other worker and XLA; one dense-QP check of the limit fuzz took
+# 4.9 s with the default threads and 0.37 s with one. Read when NumPy loads: set here, before
+# anything below imports it (the test subprocesses inherit it).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 # lqtjax/core/xla_flags.py sets lqtjax's XLA flags when lqtjax is imported (before any
 # computation; also in the CLI subprocesses and notebook kernels, which inherit XLA_FLAGS). The
 # tests add XLA's backend optimisation level 0 (LQTJAX_TEST_OPT=1..3 sets another, "keep" leaves
