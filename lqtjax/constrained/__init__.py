@@ -45,8 +45,11 @@ Convergence (issue 19):
   iterations. On the families of ``experiments/limits_convergence.py`` measured (38: N = 100
   and, for 2 axes of the double integrator, 1000) the largest median fell from 385 to 100
   iterations and the largest 99th percentile from 2996 to 454 (float64) and from 4260 to 1476
-  (float32: two families above 500, where the active-set passes do not settle and the ADMM
-  finishes); ~95 % of the paths stop polished (``experiments/README.md``).
+  (float32); ~95 % of the paths stop polished. In float32, where the penalty is capped,
+  polishing refines the multipliers at least ``admm.CAPPED_REFINE`` = 20 times per
+  factorisation (3 left active final rows 1e-3 off their bounds): the largest float32 99th
+  percentile over the 12 families measured again fell from 1476 to 309
+  (``experiments/README.md``).
 
 **Per axis.** A problem that separates into axes (a chain of integrators per axis, diagonal
 weights, each limit and terminal row on one axis) is solved as one ADMM per axis, the axes as

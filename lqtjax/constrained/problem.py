@@ -105,7 +105,8 @@ class Settings(NamedTuple):
             ``1 / (a_i' H^-1 a_i)``; capped at ``0.03 / sqrt(eps)`` of the dtype (about 90 in
             float32, where a larger penalty costs the factorisation its precision).
         polish_refine: multiplier updates on each factorisation (removing the penalty's bias
-            by about ``polish_sigma`` each).
+            by about ``polish_sigma`` each); where ``polish_sigma`` is capped (float32: about
+            87) at least ``admm.CAPPED_REFINE`` = 20.
         polish_passes: at most this many factorisations per attempt (primal-dual active-set
             corrections between them, until the set repeats).
 
