@@ -97,6 +97,7 @@ _FILE_SECONDS = {
     "core/test_decouple.py": 25, "cli/test_rest.py": 22, "core/test_solve_grad.py": 20,
     "cli/test_time_scale.py": 20, "mjx/test_mjx_ilqt.py": 20,
     "mjx/test_mjx_ilqt_hydraulic.py": 20, "core/test_ilqt.py": 20,
+    "constrained/test_lanes.py": 34, "constrained/test_decouple_limits.py": 28,
 }
 
 
