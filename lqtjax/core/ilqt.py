@@ -125,14 +125,7 @@ class ILQTSolution(NamedTuple):
     status: Array
 
 
-class _State(NamedTuple):
-    x: Array
-    u: Array
-    J: Array
-    K: Array
-    iterations: Array
-    status: Array
-    done: Array
+_State = st.State
 
 
 def _tolerances(settings: ILQTSettings, dtype):

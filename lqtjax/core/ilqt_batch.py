@@ -41,17 +41,7 @@ CONVERGED, MAX_ITER, LINE_SEARCH_FAILED, NON_FINITE = 0, 1, 2, 3  # as lqtjax.co
 mm, mv, T = tp.lane_mm, tp.lane_mv, tp.lane_T
 
 
-class State(NamedTuple):
-    """The iteration's state of L paths (lanes last; ``J``, ``iterations``, ``status``,
-    ``done`` are ``(L,)``)."""
-
-    x: Array
-    u: Array
-    J: Array
-    K: Array
-    iterations: Array
-    status: Array
-    done: Array
+State = st.State  # of L paths, lanes last: J, iterations, status, done are (L,)
 
 
 def to_lanes(a: Array, axis) -> Array:
@@ -90,15 +80,9 @@ def finite(*arrays) -> Array:
                                               for a in arrays])
 
 
-def rollout(fl, x0: Array, u: Array) -> Array:
-    """Open-loop rollout of lanes: ``x (N+1, n, L)`` from ``x0 (n, L)``, ``u (N, m, L)``."""
-
-    def step(x, u_k):
-        x1 = fl(x, u_k)
-        return x1, x1
-
-    _, xs = jax.lax.scan(step, x0, u)
-    return jnp.concatenate([x0[None], xs])
+# Open-loop rollout of lanes, ``x (N+1, n, L)`` from ``x0 (n, L)``, ``u (N, m, L)``: the
+# per-path scan of ilqt_steps, which does not look at the trailing axes
+rollout = st.rollout
 
 
 def closed_loop(fl, x0, xbar, ubar, K, k, alpha) -> tuple[Array, Array]:

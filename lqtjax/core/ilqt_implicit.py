@@ -53,11 +53,23 @@ def hessian_solve(f, g, prob: st.Problem, u: Array, b: Array, max_iter: int, rto
     nonpositive curvature (H not positive definite: not a strict minimum).
     """
     precond = _gn_inverse(f, g, prob, u)
+    return pcg(hvp_of(f, g, prob, u), precond, b, max_iter, rtol)
+
+
+def hvp_of(f, g, prob: st.Problem, u: Array):
+    """``v -> H v``, the exact Hessian of the reduced cost at ``u`` (forward over reverse)."""
     grad = jax.grad(lambda u: st.reduced_cost(f, g, prob, u))
 
     def hvp(v):
         return jax.jvp(grad, (u,), (v,))[1]
 
+    return hvp
+
+
+def pcg(hvp, precond, b: Array, max_iter: int, rtol) -> Array:
+    """Preconditioned conjugate gradients for ``hvp(v) = b`` from ``precond(b)``: stops when
+    ``|b - hvp(v)| <= rtol |b|``, after ``max_iter`` steps, or on a direction of nonpositive
+    curvature."""
     v = precond(b)
     r = b - hvp(v)
     z = precond(r)

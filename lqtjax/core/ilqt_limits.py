@@ -46,6 +46,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from lqtjax.core import ilqt_implicit as imp
 from lqtjax.core import ilqt_steps as st
 from lqtjax.core import tv_passes as tp
 from lqtjax.core.dtypes import check_dtype
@@ -278,33 +279,8 @@ def hessian_solve(f, g, prob: st.Problem, u: Array, b: Array, free: Array, max_i
     """
     mask = free.astype(u.dtype)
     precond = _held_inverse(f, g, prob, u, free)
-    grad = jax.grad(lambda u: st.reduced_cost(f, g, prob, u))
-
-    def hvp(v):
-        return jax.jvp(grad, (u,), (v,))[1]
-
-    b = mask * b
-    v = precond(b)
-    r = b - mask * hvp(v)
-    z = precond(r)
-    tol2 = (rtol * jnp.linalg.norm(b)) ** 2
-
-    def cond(c):
-        i, _, r, _, _, ok = c
-        return ok & (i < max_iter) & (jnp.vdot(r, r) > tol2)
-
-    def body(c):
-        i, v, r, z, p, _ = c
-        Hp = mask * hvp(p)
-        pHp, rz = jnp.vdot(p, Hp), jnp.vdot(r, z)
-        ok = pHp > 0
-        a = jnp.where(ok, rz / jnp.where(ok, pHp, 1), 0)
-        v, r = v + a * p, r - a * Hp
-        z = precond(r)
-        p = z + (jnp.vdot(r, z) / jnp.where(rz == 0, 1, rz)) * p
-        return i + 1, v, r, z, p, ok
-
-    v = jax.lax.while_loop(cond, body, (0, v, r, z, z, jnp.array(True)))[1]
+    hvp = imp.hvp_of(f, g, prob, u)
+    v = imp.pcg(lambda v: mask * hvp(v), precond, mask * b, max_iter, rtol)
     return v, hvp(v)
 
 

@@ -83,6 +83,20 @@ class GNStep(NamedTuple):
     slope: Array
 
 
+class State(NamedTuple):
+    """The iteration's state: of one path (``x (N+1, n)``, ``u (N, m)``, ``K (N, m, n)``,
+    scalar ``J``, ``iterations``, ``status``, ``done``), or of L paths with the lanes last
+    (:mod:`lqtjax.core.ilqt_batch`: those scalars ``(L,)``)."""
+
+    x: Array
+    u: Array
+    J: Array
+    K: Array
+    iterations: Array
+    status: Array
+    done: Array
+
+
 def rollout(f, x0: Array, u: Array) -> Array:
     """Open-loop rollout ``x_{k+1} = f(x_k, u_k)``: ``x (N+1, n)`` from ``x0 (n,)``, ``u (N, m)``.
     """

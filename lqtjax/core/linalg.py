@@ -78,9 +78,16 @@ def spd_solve(M, B):
     call on a GPU, about 150 us a step on an H100), this fuses. For ``m > 8`` it falls back to
     ``jnp.linalg.solve``.
     """
-    m = M.shape[-1]
-    if m > 8:
+    if M.shape[-1] > 8:
         return jnp.linalg.solve(M, B)
+    return unrolled_cholesky_solve(M, B)
+
+
+def unrolled_cholesky_solve(M, B):
+    """``M^-1 B`` by the unrolled Cholesky factorisation of :func:`spd_solve`, entry by entry:
+    ``M[i, j]`` and ``B[i]`` may carry trailing axes (the lanes of
+    :mod:`lqtjax.core.tv_passes`), so ``M (m, m, ...)``, ``B (m, ...)``; ``m`` small."""
+    m = M.shape[0]
     L = [[None] * m for _ in range(m)]
     for j in range(m):
         L[j][j] = jnp.sqrt(M[j, j] - sum(L[j][k] ** 2 for k in range(j)))

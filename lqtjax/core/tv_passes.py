@@ -83,24 +83,13 @@ def lane_T(a: Array) -> Array:
 
 def lane_solve(M: Array, X: Array) -> Array:
     """``M^-1 X`` lane by lane, ``M (m, m, L)`` SPD, ``X (m, k, L)``: the unrolled Cholesky
-    factorisation of ``linalg.spd_solve`` on the lanes' ``(L,)`` entries (elementwise, so it
-    fuses); a library solve for m > 8."""
+    factorisation of ``linalg.spd_solve`` (:func:`linalg.unrolled_cholesky_solve`) on the
+    lanes' ``(L,)`` entries (elementwise, so it fuses); a library solve for m > 8."""
     m = M.shape[0]
     if m > 8:
         out = jnp.linalg.solve(jnp.moveaxis(M, -1, 0), jnp.moveaxis(X, -1, 0))
         return jnp.moveaxis(out, 0, -1)
-    L = [[None] * m for _ in range(m)]
-    for j in range(m):
-        L[j][j] = jnp.sqrt(M[j, j] - sum(L[j][k] ** 2 for k in range(j)))
-        for i in range(j + 1, m):
-            L[i][j] = (M[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    y = []
-    for i in range(m):  # L y = X
-        y.append((X[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i])
-    out = [None] * m
-    for i in reversed(range(m)):  # L' out = y
-        out[i] = (y[i] - sum(L[k][i] * out[k] for k in range(i + 1, m))) / L[i][i]
-    return jnp.stack(out)
+    return linalg.unrolled_cholesky_solve(M, X)
 
 
 ONE = Layout(mm=linalg.mm, mv=mv, T=lambda a: a.T, solve=linalg.spd_solve)
