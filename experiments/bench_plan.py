@@ -44,6 +44,7 @@ from lqtjax.core.adjoint import adjoint_pass, terminal_adjoint, terminal_step  #
 from lqtjax.core.forward import forward_pass  # noqa: E402
 from lqtjax.core.schemes import SCHEMES  # noqa: E402
 from lqtjax.core.strategies import Sequential  # noqa: E402
+from lqtjax.core.sweep import backward_sweep, forward_sweep  # noqa: E402
 from lqtjax.files.atomic import save_json  # noqa: E402
 
 METHODS = ("continuous", "discrete")
@@ -106,12 +107,14 @@ def unroll_rows(case, factors, repeats):
     return out
 
 
-def breakdown(method, n_steps, repeats):
+def breakdown(method, n_steps, repeats, dtype=jnp.float32):
     """Where the time of one ``solve_plan`` goes at B = 1 (sequential, finite horizon): each
-    part jitted on its own (arrays batch-last, as inside the solve), a scan of ``n_steps``
-    trivial steps (the loop's own overhead), and ``solve_plan`` at N = 10 (the fixed cost of a
-    call: checks, dispatch, the status read-back)."""
-    system, weights, ref, x0 = problem(1, 2, jnp.float32, n_steps)
+    part jitted on its own (the two sweeps of :mod:`lqtjax.core.sweep` that ``solve_plan``
+    runs, and the stage-by-stage passes they replaced, arrays batch-last), a scan of
+    ``n_steps`` trivial steps (the loop's own overhead), the compiled ``_solve_plan`` called
+    without the entry checks, and ``solve_plan`` at N = 10 (the fixed cost of a call: checks,
+    dispatch, the status read-back)."""
+    system, weights, ref, x0 = problem(1, 2, dtype, n_steps)
     plan = lqt.prepare(system, weights, DT, n_steps, method=method, strategy="sequential")
     core, strat, scheme = plan.cores[0], Sequential(), SCHEMES[method]
     r, x0b = jnp.moveaxis(ref, 0, -1), x0.T
@@ -120,29 +123,48 @@ def breakdown(method, n_steps, repeats):
         h_N = terminal_adjoint(scheme, core.model, core.ric.R[0], r[-1], "finite")
         return adjoint_pass(strat, core.maps, r, h_N, terminal_step(core.model, r))
 
+    def backward(core, ref):
+        tail = jnp.moveaxis(ref[:, -2:], 0, -1)
+        h_N = terminal_adjoint(scheme, core.model, core.ric.R[0], tail[-1], "finite")
+        return backward_sweep(core.maps, ref, h_N, terminal_step(core.model, tail),
+                              public=False)
+
+    def forward(core, ref, x0, h0, hs):
+        return forward_sweep(scheme, core, core.maps, ref, x0, h0, hs, {"u"})
+
     h = jax.jit(adjoint)(core, r)
+    h0, hs, _ = jax.jit(backward)(core, ref)
     x = jax.jit(lambda m, h, r, x0: forward_pass(strat, m, h, r, x0))(core.maps, h, r, x0b)
     parts = {
-        "adjoint pass (17)": (jax.jit(adjoint), (core, r)),
-        "forward pass (19)": (jax.jit(lambda m, h, r, x0: forward_pass(strat, m, h, r, x0)),
-                              (core.maps, h, r, x0b)),
-        "control (13)": (jax.jit(scheme.control), (core.gains, x, h, r)),
+        "backward sweep": (jax.jit(backward), (core, ref)),
+        "forward sweep (u)": (jax.jit(forward), (core, ref, x0b, h0, hs)),
+        "staged: adjoint (17)": (jax.jit(adjoint), (core, r)),
+        "staged: forward (19)": (jax.jit(lambda m, h, r, x0: forward_pass(strat, m, h, r, x0)),
+                                 (core.maps, h, r, x0b)),
+        "staged: control (13)": (jax.jit(scheme.control), (core.gains, x, h, r)),
         "trivial scan": (jax.jit(lambda v: jax.lax.scan(lambda c, a: (c + a, c), v[0], v)[1]),
-                         (jnp.ones((n_steps, 4, 1), jnp.float32),)),
+                         (jnp.ones((n_steps, 4, 1), dtype),)),
     }
-    small = problem(1, 2, jnp.float32, 10)
+    small = problem(1, 2, dtype, 10)
     plan10 = lqt.prepare(small[0], small[1], DT, 10, method=method, strategy="sequential")
     out = {}
     for name, (fn, args) in parts.items():
         out[name] = timed(lambda fn=fn, args=args: fn(*args), repeats)[1:3]
+
+    def compiled_only():
+        with jax.default_matmul_precision("highest"):
+            return plan_module._solve_plan(plan, ref, x0, outputs=("u",))
+
+    out["_solve_plan u (no checks)"] = timed(compiled_only, repeats)[1:3]
     out["solve_plan u"] = timed(lambda: lqt.solve_plan(plan, ref, x0, outputs=("u",)),
                                 repeats)[1:3]
     out["solve_plan u, N = 10"] = timed(
         lambda: lqt.solve_plan(plan10, small[2], small[3], outputs=("u",)), repeats)[1:3]
+    name_dt = jnp.dtype(dtype).name
     for name, (med, low) in out.items():
-        print(f"  breakdown {method:10s} {name:22s} {1e3 * med:8.3f} ms (min {1e3 * low:.3f})",
-              flush=True)
-    return {"method": method, "N": n_steps,
+        print(f"  breakdown {method:10s} {name_dt:7s} {name:26s} {1e3 * med:8.3f} ms (min "
+              f"{1e3 * low:.3f})", flush=True)
+    return {"method": method, "N": n_steps, "dtype": name_dt,
             **{name: {"median_s": med, "min_s": low} for name, (med, low) in out.items()}}
 
 
@@ -172,6 +194,10 @@ def main(argv=None):
     parser.add_argument("--batches", default=None, help="e.g. 1,1024 (default)")
     parser.add_argument("--breakdown", action="store_true",
                         help="also time the parts of one solve_plan at B = 1")
+    parser.add_argument("--breakdown-dtypes", default="float32",
+                        help="dtypes of the breakdown, e.g. float32,float64")
+    parser.add_argument("--rows", action=argparse.BooleanOptionalAction, default=True,
+                        help="the solve / prepare / solve_plan rows (--no-rows: breakdown only)")
     args = parser.parse_args(argv)
     n_steps = 400 if args.quick else 4000
     batches = (1, 16) if args.quick else (1, 1024)
@@ -182,7 +208,7 @@ def main(argv=None):
     print(machine_info(), flush=True)
     print(HEADER, flush=True)
     rows, unrolled = [], []
-    for method in args.methods.split(","):
+    for method in args.methods.split(",") if args.rows else ():
         for batch, strategy in [(b, s) for b in batches
                                 for s in (args.strategies.split(",") if b == 1
                                           else ("sequential",))]:
@@ -192,8 +218,8 @@ def main(argv=None):
                 print(format_row(case[0]), flush=True)
                 if factors and batch == 1 and strategy == "sequential":
                     unrolled += unroll_rows(case, factors, repeats)
-    parts = ([breakdown(m, n_steps, repeats) for m in args.methods.split(",")]
-             if args.breakdown else [])
+    parts = ([breakdown(m, n_steps, repeats, jnp.dtype(d)) for m in args.methods.split(",")
+              for d in args.breakdown_dtypes.split(",")] if args.breakdown else [])
     report = {"machine": machine_info(), "quick": args.quick,
               "problem": {"dt": DT, "N": n_steps, "dof": 2, "dtype": "float32",
                           "x0": "rest on r_0"},

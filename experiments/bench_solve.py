@@ -11,6 +11,10 @@ waypoint references, x0 at rest on r_0), each for ``method`` continuous and disc
   direct call's own cost; target: direct within 1.2x of jit);
 - decoupled plants: 6 DOF, B = 1024, float32, sequential, ``decouple=False`` (one problem of
   n = 12) vs ``decouple=True`` (6 of n = 2, batched), and their ratio, in the same run;
+- the two sweeps (issue 20): B = 1024, 2 DOF, float32, sequential, each method, all outputs and
+  u only: the per-reference half stage by stage (``Sequential.sweeps = False``, the path before
+  ``lqtjax.core.sweep``) against the two sweeps, both compiled ahead of time and timed
+  interleaved inside the caller's ``jit``, with the floor, in the same run;
 - peers, each optional (skipped with a note when not importable), float64, 2 DOF: lqrax and
   trajax (``vmap`` over a batch), Drake (B = 1), SciPy ``solve_ivp`` (a few references); per
   reference time and ``max |u_peer - u_lqtjax| / max |u_lqtjax|`` on the same problem
@@ -25,7 +29,7 @@ Usage::
 
     python experiments/bench_solve.py [--out results/bench_solve.json] [--quick]
         [--peers lqrax,trajax,drake,scipy | none] [--peer-batch 64] [--scipy-refs 2]
-        [--sections cases,fixed,decoupled,peers]
+        [--sections cases,fixed,decoupled,peers,sweeps]
 
 ``--quick``: N = 400, B = 16 for the large batch, 2 repeats, small peer batches (for testing).
 """
@@ -65,7 +69,7 @@ METHODS = ("continuous", "discrete")
 STRATEGIES = ("sequential", "blocked", "parallel")
 if jax.default_backend() != "cpu":  # Pallas kernels: compiled on a GPU, interpreted (slow) on CPU
     STRATEGIES += ("fused",)
-SECTIONS = ("cases", "fixed", "decoupled", "peers")
+SECTIONS = ("cases", "fixed", "decoupled", "peers", "sweeps")
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -270,6 +274,68 @@ def decoupled_section(n_steps, batch, repeats, floors, dof=6):
     return rows, summary
 
 
+def sweeps_section(n_steps, batch, repeats, floors, dof=2):
+    """Stage by stage (``Sequential.sweeps = False``) against the two sweeps, same run.
+
+    Each variant is ``lqt.solve`` inside ``jax.jit`` compiled ahead of time with the flag set
+    (the caches cleared in between, so that neither reuses the other's trace); the two are then
+    timed interleaved, medians of ``repeats``, against the floor of the same arrays.
+    """
+    from lqtjax.core.strategies import Sequential
+
+    rows, summary = [], []
+    system, weights, ref, x0 = problem(batch, dof, jnp.float32, n_steps)
+    floor = measure_floor(ref, system.n_states, system.n_inputs, repeats, floors)
+    for method in METHODS:
+        for outputs in (ALL_OUTPUTS, ("u",)):
+            def fn(s, w, r, x, method=method, outputs=outputs):
+                return lqt.solve(s, w, r, DT, x, method=method, strategy="sequential",
+                                 outputs=outputs)
+            compiled, compile_s = {}, {}
+            old = Sequential.sweeps
+            try:
+                for swept in (False, True):
+                    Sequential.sweeps = swept
+                    jax.clear_caches()
+                    start = time.perf_counter()
+                    with jax.default_matmul_precision("highest"):
+                        compiled[swept] = jax.jit(fn).lower(system, weights, ref, x0).compile()
+                    compile_s[swept] = time.perf_counter() - start
+            finally:
+                Sequential.sweeps = old
+                jax.clear_caches()
+            sols = {k: jax.block_until_ready(c(system, weights, ref, x0))
+                    for k, c in compiled.items()}
+            runs = {k: [] for k in compiled}
+            for _ in range(repeats):
+                for k, c in compiled.items():
+                    start = time.perf_counter()
+                    jax.block_until_ready(c(system, weights, ref, x0))
+                    runs[k].append(time.perf_counter() - start)
+            med = {k: statistics.median(v) for k, v in runs.items()}
+            diff = max(float(np.abs(np.asarray(getattr(sols[True], f), np.float64)
+                                    - np.asarray(getattr(sols[False], f), np.float64)).max()
+                             / np.abs(np.asarray(getattr(sols[False], f), np.float64)).max())
+                       for f in outputs if f in ("x", "u", "y", "h", "cost"))
+            for swept in (False, True):
+                row = {"case": "sweeps" if swept else "staged", "batch": batch, "N": n_steps,
+                       "dof": dof, "dtype": "float32", "method": method,
+                       "strategy": "sequential", "call": "jit", "outputs": list(outputs),
+                       "decouple": False, "sweeps": swept, "compile_s": compile_s[swept],
+                       "run_s": med[swept], "min_s": min(runs[swept]),
+                       "per_ref_us": 1e6 * med[swept] / batch, **floor,
+                       "ratio_to_floor": med[swept] / floor["floor_s"], "repeats": repeats}
+                rows.append(row)
+                print(format_row(row) + f"  outputs={','.join(outputs)}", flush=True)
+            summary.append({"method": method, "outputs": list(outputs), "batch": batch,
+                            "N": n_steps, "dof": dof, "staged_s": med[False],
+                            "sweeps_s": med[True], "speedup": med[False] / med[True],
+                            "staged_x_floor": med[False] / floor["floor_s"],
+                            "sweeps_x_floor": med[True] / floor["floor_s"],
+                            "floor_s": floor["floor_s"], "max_rel_diff": diff})
+    return rows, summary
+
+
 def peer_section(names, n_steps, repeats, peer_batch, scipy_refs):
     """Each available peer on the benchmark problem (float64, 2 DOF); lqtjax on the same."""
     dof = 2
@@ -396,6 +462,15 @@ def main(argv=None):
               f"{1e3 * s['decoupled_s']:.1f} ms, speed-up x{s['speedup']:.2f} (compile "
               f"{s['compile_coupled_s']:.2f} s vs {s['compile_decoupled_s']:.2f} s), "
               f"max |du| / max |u| {s['rel_u_diff']:.1e}", flush=True)
+    sweep_summary = []
+    if "sweeps" in sections:
+        sweep_rows, sweep_summary = sweeps_section(n_steps, big, repeats, floors)
+        rows += sweep_rows
+    for s in sweep_summary:
+        print(f"sweeps ({s['method']}, outputs={','.join(s['outputs'])}, B={s['batch']}, "
+              f"N={s['N']}): staged {1e3 * s['staged_s']:.1f} ms ({s['staged_x_floor']:.2f}x "
+              f"floor), sweeps {1e3 * s['sweeps_s']:.1f} ms ({s['sweeps_x_floor']:.2f}x floor), "
+              f"x{s['speedup']:.2f}, max rel diff {s['max_rel_diff']:.1e}", flush=True)
     peer_rows = (peer_section(names, n_steps, repeats, peer_batch, scipy_refs)
                  if "peers" in sections else [])
 
@@ -406,6 +481,7 @@ def main(argv=None):
         "floor": "jitted r (B,N+1,p) -> x,u,y,h-shaped arrays by elementwise ops; bytes = "
                  "read r + write x,u,y,h",
         "rows": rows, "fixed_cost": fixed_summary, "decoupled": dec_summary,
+        "sweeps": sweep_summary,
         "peers": peer_rows,
     }
     print("\n" + HEADER)

@@ -37,6 +37,8 @@ from lqtjax.core.adjoint import adjoint_pass, terminal_adjoint, terminal_step  #
 from lqtjax.core.forward import forward_pass  # noqa: E402
 from lqtjax.core.linalg import mv  # noqa: E402
 from lqtjax.core.schemes import SCHEMES  # noqa: E402
+from lqtjax.core.strategies import Sequential  # noqa: E402
+from lqtjax.core.sweep import backward_sweep, forward_sweep  # noqa: E402
 
 
 def _times(fn, args, repeats):
@@ -105,6 +107,28 @@ def stages(plan, ref, x0):
             ("layout out (x, u, h, y to the caller's)", public, (x, u, h))]
 
 
+def sweep_stages(plan, ref, x0):
+    """``[(name, fn, args)]``: the two sweeps of :mod:`lqtjax.core.sweep` (sequential)."""
+    core = plan.cores[0]
+    scheme, model = SCHEMES[plan.method], core.model
+    n = model.system.n_states
+    r = ref.reshape((-1, *ref.shape[-2:]))
+    x0_l = x0.reshape((-1, n)).T
+
+    def backward(r):
+        tail = jnp.moveaxis(r[:, -2:], 0, -1)
+        h_N = terminal_adjoint(scheme, model, core.ric.R[0], tail[-1], plan.horizon)
+        return backward_sweep(core.maps, r, h_N, terminal_step(model, tail), public=True)
+
+    h0, hs, _ = jax.jit(backward)(r)
+
+    def forward(r, x0, h0, hs):
+        return forward_sweep(scheme, core, core.maps, r, x0, h0, hs, set(S.OUTPUTS))
+
+    return [("backward sweep (h, both layouts)", backward, (r,)),
+            ("forward sweep (x, u, y, cost, checks)", forward, (r, x0_l, h0, hs))]
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="results/profile_solve_stages.json")
@@ -126,7 +150,7 @@ def main(argv=None):
     def emit(row):
         report["rows"].append(row)
         out.write_text(json.dumps(report, indent=1))
-        print(f"{row['strategy']:9s} {row['stage']:42s} compile {row['compile_s']:7.2f} s  "
+        print(f"{row['strategy']:9s} {row['stage']:52s} compile {row['compile_s']:7.2f} s  "
               f"run {1e3 * row['run_s']:9.3f} ms  {row.get('x_floor', float('nan')):7.2f}x "
               "floor", flush=True)
 
@@ -143,14 +167,31 @@ def main(argv=None):
             jax.block_until_ready(plan)
             emit({"strategy": strategy, "stage": "prepare (first call)",
                   "compile_s": time.perf_counter() - start, "run_s": float("nan")})
+            swept = getattr(S.choose(strategy), "sweeps", False)
             for outputs in (S.OUTPUTS, ("u",)):
                 def whole(plan, ref, x0, outputs=outputs):
                     return S.solve_core(plan.cores[0], ref, x0, dt=plan.dt, method=plan.method,
                                         horizon=plan.horizon, strategy=plan.strategy,
                                         outputs=outputs)
-                c, r, _ = _times(whole, (plan, ref, x0), args.repeats)
-                emit({"strategy": strategy, "stage": f"solve_core outputs={','.join(outputs)}",
-                      "compile_s": c, "run_s": r, "x_floor": r / fl})
+                for sweeps in ((True, False) if swept else (False,)):
+                    Sequential.sweeps = sweeps  # read when solve_core is traced
+                    try:
+                        c, r, _ = _times(whole, (plan, ref, x0), args.repeats)
+                    finally:
+                        Sequential.sweeps = True
+                    how = " (two sweeps)" if sweeps else (" (stage by stage)" if swept else "")
+                    emit({"strategy": strategy,
+                          "stage": f"solve_core outputs={','.join(outputs)}{how}",
+                          "compile_s": c, "run_s": r, "x_floor": r / fl})
+            total = 0.0
+            for name, fn, fargs in (sweep_stages(plan, ref, x0) if swept else []):
+                c, r, _ = _times(fn, fargs, args.repeats)
+                total += r
+                emit({"strategy": strategy, "stage": name, "compile_s": c, "run_s": r,
+                      "x_floor": r / fl})
+            if swept:
+                emit({"strategy": strategy, "stage": "sum of the sweeps",
+                      "compile_s": float("nan"), "run_s": total, "x_floor": total / fl})
             total = 0.0
             for name, fn, fargs in stages(plan, ref, x0):
                 c, r, _ = _times(fn, fargs, args.repeats)

@@ -81,6 +81,11 @@ class Plan:
     dtype: str
     blocks: tuple[Group, ...] | None = None
 
+    def solve(self, reference: ArrayLike, x0: ArrayLike | None = None, *,
+              outputs: tuple[str, ...] = OUTPUTS) -> Solution:
+        """``solve_plan(self, reference, x0, outputs=outputs)``: see :func:`solve_plan`."""
+        return solve_plan(self, reference, x0, outputs=outputs)
+
     @property
     def R(self):
         """``(N+1, n, n)`` the Riccati solution (block-diagonal for a decoupled plan)."""

@@ -204,6 +204,46 @@ class Continuous:
         v = mv(model.aux.Lw.T, w)
         return 0.5 * jnp.sum(v * v, axis=(0, 1)) + _terminal_cost(model, x, r)
 
+    # one step of the forward sweep (lqtjax.core.sweep): x_{k+1}, u and λ_{k+1} as the rows
+    # of one product with [x_k; h_{k+1}; r_k; r_{k+1}] (one fused kernel a step, not six)
+    u_ahead = 1  # step k gives u_{k+1}; u_0 comes from sweep_start
+
+    def sweep_matrix(self, model: Model, gains: Gains, maps, want_cost: bool):
+        """``(M, const)``: ``M (N, rows, 2n+2p)`` maps ``[x_k; h_{k+1}; r_k; r_{k+1}]`` to
+        ``[x_{k+1}; u_{k+1}]`` and, for the cost, ``λ_{k+1}``; ``const = (F, Lw', R0, n, m)``."""
+        R0, Kx, Kh, Kr = gains.lam
+        F = gains.F[0]
+        n, m = F.shape[1], F.shape[0]
+        lam = jnp.concatenate([Kx, Kh, Kr], axis=-1)  # λ_{k+1}, (N, n, 2n+2p)
+        rows = [jnp.concatenate([maps.Phi, maps.fwd_h, maps.fwd_r], axis=-1),
+                jnp.einsum("mi,kij->kmj", F, lam)]
+        if want_cost:
+            rows.append(lam)
+        return jnp.concatenate(rows, axis=1), (F, model.aux.Lw.T, R0, n, m)
+
+    def sweep_start(self, const, x0: Array, h0: Array):
+        """``(state, u_0)``: the state is ``λ_0 = R_0 x_0 + h_0`` ``(n, B)``."""
+        F, _, R0, _, _ = const
+        lam = mv(R0, x0) + h0
+        return lam, mv(F, lam)
+
+    def sweep_step(self, const, out, x, lam, rr, *, want_cost):
+        """From the rows ``out`` of step k: ``(λ_{k+1} or None, u_{k+1}, the running-cost term
+        of step k (B,) or None)``."""
+        _, LwT, _, n, m = const
+        u, term = out[n:n + m], None
+        if want_cost:
+            p = rr.shape[0] // 2
+            w = jnp.concatenate([x, lam, rr[:p], rr[p:] - rr[:p]], axis=0)
+            v = mv(LwT, w)
+            term = jnp.sum(v * v, axis=0)
+            lam = out[n + m:]
+        return lam, u, term
+
+    def sweep_cost(self, model: Model, running: Array, x_N: Array, r_N: Array) -> Array:
+        """J from the sweep's sum of the steps' terms ``(B,)``."""
+        return 0.5 * running + terminal_cost(model, x_N, r_N)
+
 
 class Discrete:
     """The exact zero-order-hold scheme of a sampled controller (``method="discrete"``)."""
@@ -273,9 +313,47 @@ class Discrete:
         running = 0.5 * (quad(W.Q, e) + quad(W.P, u[:-1])).sum(axis=0)
         return model.aux.dt * running + _terminal_cost(model, x, r)
 
+    u_ahead = 0  # step k gives u_k; u_N repeats u_{N-1}
+
+    def sweep_matrix(self, model: Model, gains: Gains, maps, want_cost: bool):
+        """``(M, const)``: ``M (N, n+m, 2n+2p)`` maps ``[x_k; h_{k+1}; r_k; r_{k+1}]`` to
+        ``[x_{k+1}; u_k]``; ``const = (Q, P, D, n, m)``."""
+        del want_cost
+        G, F = gains.G[:-1], gains.F[:-1]
+        m, n = G.shape[-2:]
+        zero = jnp.zeros((*G.shape[:-1], maps.fwd_r.shape[-1]), G.dtype)
+        rows = [jnp.concatenate([maps.Phi, maps.fwd_h, maps.fwd_r], axis=-1),
+                jnp.concatenate([G, F, zero], axis=-1)]
+        W = model.weights
+        return jnp.concatenate(rows, axis=1), (W.Q, W.P, model.system.D, n, m)
+
+    def sweep_start(self, const, x0: Array, h0: Array):
+        """``(state, None)``: the state is the last control ``(m, B)``."""
+        del h0
+        return jnp.zeros((const[4], x0.shape[-1]), x0.dtype), None
+
+    def sweep_step(self, const, out, x, u_prev, rr, *, want_cost):
+        """From the rows ``out`` of step k: ``(u_k, u_k, the running-cost term (B,) or None)``."""
+        del u_prev
+        Q, P, D, n, m = const
+        u, term = out[n:n + m], None
+        if want_cost:
+            e = rr[:rr.shape[0] // 2] - mv(D, x)
+            term = 0.5 * (quad(Q, e) + quad(P, u))
+        return u, u, term
+
+    def sweep_cost(self, model: Model, running: Array, x_N: Array, r_N: Array) -> Array:
+        """J_d from the sweep's sum of the steps' terms ``(B,)``."""
+        return model.aux.dt * running + terminal_cost(model, x_N, r_N)
+
 
 def _terminal_cost(model: Model, x: Array, r: Array) -> Array:
-    e_N = r[-1] - mv(model.system.D, x[-1][None])[0]
+    return terminal_cost(model, x[-1], r[-1])
+
+
+def terminal_cost(model: Model, x_N: Array, r_N: Array) -> Array:
+    """``1/2 e_N' S e_N``, ``e_N = r_N - D x_N``: ``(B,)`` from ``x_N (n, B)``, ``r_N (p, B)``."""
+    e_N = r_N - mv(model.system.D, x_N[None])[0]
     return 0.5 * quad(model.weights.S, e_N)
 
 

@@ -13,10 +13,8 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from lqtjax.core import validation as V
-from lqtjax.core.adjoint import adjoint_pass, terminal_adjoint, terminal_step
+from lqtjax.core.adjoint import terminal_adjoint, terminal_step
 from lqtjax.core.decouple import Group, find_blocks, group_blocks, solve_blocks
-from lqtjax.core.forward import forward_pass
-from lqtjax.core.linalg import mv
 from lqtjax.core.riccati import RiccatiSolution, riccati_pass
 from lqtjax.core.schemes import SCHEMES, Gains, Model
 from lqtjax.core.solution import (  # noqa: F401 (re-exported: lqtjax.core.solve's names)
@@ -35,6 +33,7 @@ from lqtjax.core.solution import (  # noqa: F401 (re-exported: lqtjax.core.solve
 )
 from lqtjax.core.step_maps import StepMaps, broadcast_maps, step_maps
 from lqtjax.core.strategies import STRATEGIES, Blocked, Parallel, Sequential
+from lqtjax.core.sweep import backward_sweep, chunk_for, forward_sweep, staged
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights, as_matrices
 
@@ -113,50 +112,51 @@ def prepare_core(system, W, n_steps: int, *, dt, method, horizon, strategy) -> C
 
 def solve_core(core: Core, reference, x0, *, dt, method, horizon, strategy, outputs):
     """The per-reference half of a solve (traceable): adjoint and forward passes, control,
-    cost and status for ``reference (..., N+1, p)`` and ``x0 (n,)`` or ``(..., n)``."""
+    cost and status for ``reference (..., N+1, p)`` and ``x0 (n,)`` or ``(..., n)``.
+
+    A strategy with ``sweeps = True`` (sequential) runs it as the two sweeps of
+    :mod:`lqtjax.core.sweep`; the others stage by stage (:func:`lqtjax.core.sweep.staged`)."""
     batch_shape, n_steps = reference.shape[:-2], reference.shape[-2] - 1
-    model, ric, gains = core.model, core.ric, core.gains
-    system, n = model.system, model.system.n_states
-    # batch-last inside the passes: (N+1, p, B); see lqtjax.core.linalg
-    r = jnp.moveaxis(reference.reshape((-1, *reference.shape[-2:])), 0, -1)
-    x0 = jnp.broadcast_to(x0, (*batch_shape, n)).reshape((-1, n)).T
+    model, ric = core.model, core.ric
+    n = model.system.n_states
+    r = reference.reshape((-1, *reference.shape[-2:]))  # (B, N+1, p): the caller's layout
+    x0 = jnp.broadcast_to(x0, (*batch_shape, n)).reshape((-1, n)).T  # (n, B)
     scheme, strat = SCHEMES[method], choose(strategy)
     maps = core.maps
     if horizon != "finite":
         maps = broadcast_maps(core.maps, n_steps)
         if getattr(strat, "constant_phi", False):  # a (1, n, n) Phi: read once, not N times
             maps = maps._replace(Phi=core.maps.Phi)
-    h_prev = terminal_step(model, r) if horizon == "finite" else None
-    h = adjoint_pass(strat, maps, r, terminal_adjoint(scheme, model, ric.R[0], r[-1], horizon),
-                     h_prev)
-    x = forward_pass(strat, maps, h, r, x0)
     want = set(outputs)
-    u = scheme.control(gains, x, h, r) if want & {"u", "cost"} else None
-    J = scheme.cost(model, gains, x, u, h, r) if "cost" in want else None
-
-    def public(a):  # (N+1, k, B) -> (..., N+1, k)
-        return jnp.moveaxis(a, -1, 0).reshape((*batch_shape, *a.shape[:-1]))
-
-    r_ok, x0_ok = _finite_rows(r), _finite_rows(x0[None])
+    tail = jnp.moveaxis(r[:, -2:], 0, -1)  # (2, p, B): r_{N-1}, r_N batch-last
+    h_prev = terminal_step(model, tail) if horizon == "finite" else None
+    h_N = terminal_adjoint(scheme, model, ric.R[0], tail[-1], horizon)
+    if getattr(strat, "sweeps", False):
+        T = chunk_for(want)
+        h0, hs, h = backward_sweep(maps, r, h_N, h_prev, public="h" in want, chunk=T)
+        fields = forward_sweep(scheme, core, maps, r, x0, h0, hs, want, chunk=T)
+        fields["h"] = h
+    else:
+        fields = staged(core, strat, scheme, maps, r, x0, h_N, h_prev, want)
+    r_ok, x0_ok = fields.pop("r_ok"), _finite_rows(x0[None])
+    out_ok = fields.pop("ok") & jnp.all(jnp.isfinite(ric.R))
+    if "cost" in want:
+        out_ok &= jnp.isfinite(fields["cost"])
     in_ok = r_ok & x0_ok & core.model_ok
-    out_ok = _finite_rows(x) & _finite_rows(h) & jnp.all(jnp.isfinite(ric.R))
-    if u is not None:
-        out_ok &= _finite_rows(u)
-    if J is not None:
-        out_ok &= jnp.isfinite(J)
     status = (jnp.where(r_ok, 0, STATUS_REFERENCE_NONFINITE)
               | jnp.where(x0_ok, 0, STATUS_X0_NONFINITE)
               | core.model_bits
               | jnp.where(ric.ok | ~in_ok, 0, STATUS_ARE_UNCERTIFIED)
               | jnp.where(out_ok | ~in_ok, 0, STATUS_RESULT_NONFINITE)).astype(jnp.int32)
-    pick = {
-        "x": lambda: public(x), "u": lambda: public(u), "h": lambda: public(h),
-        "y": lambda: public(mv(system.D, x)), "G": lambda: gains.G, "R": lambda: ric.R,
-        "cost": lambda: J.reshape(batch_shape),
-    }
-    fields = {name: (pick[name]() if name in want else None) for name in OUTPUTS}
-    t = dt * jnp.arange(n_steps + 1, dtype=x.dtype)
-    return Solution(t=t, status=status.reshape(batch_shape), **fields)
+    fields.update(G=core.gains.G, R=ric.R)
+
+    def public(name):  # (B, N+1, k) -> (..., N+1, k); (B,) -> (...)
+        a = fields[name]
+        return a if name in ("G", "R") else a.reshape((*batch_shape, *a.shape[1:]))
+
+    t = dt * jnp.arange(n_steps + 1, dtype=x0.dtype)
+    return Solution(t=t, status=status.reshape(batch_shape),
+                    **{name: (public(name) if name in want else None) for name in OUTPUTS})
 
 
 def _solve_traced(system, W, reference, x0, *, dt, method, horizon, strategy, outputs):

@@ -8,7 +8,9 @@ gives:
 - the adjoint ``h_k = Phi_k h_{k+1} + c_k`` backward from ``h_N`` (per reference);
 - the trajectory ``x_{k+1} = Phi_k x_k + d_k`` forward from ``x_0`` (per reference).
 
-:class:`Sequential` runs them as ``lax.scan`` (N dependent steps: the least work, best on a CPU).
+:class:`Sequential` runs them as ``lax.scan`` (N dependent steps: the least work, best on a CPU);
+its ``sweeps = True`` makes ``lqtjax.core.solve.solve_core`` run the per-reference half as the
+two sweeps of :mod:`lqtjax.core.sweep` (the control, outputs, cost and checks inside the passes).
 :class:`Blocked` is the two-level form: blocks of ``L ~ sqrt(N)`` steps are composed by scans that
 run all ``K = N / L`` blocks side by side, a short scan of ``K`` steps links the blocks, and a
 last side-by-side scan fills every block in (``O(sqrt N)`` depth, about twice the work of
@@ -74,6 +76,7 @@ class Sequential:
 
     name = "sequential"
     unroll = 1
+    sweeps = True  # solve_core runs the per-reference half as lqtjax.core.sweep's two sweeps
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
         """``(N+1, n, n)`` R_k backward from ``R_final``."""
