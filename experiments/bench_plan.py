@@ -126,11 +126,11 @@ def breakdown(method, n_steps, repeats, dtype=jnp.float32):
     def backward(core, ref):
         tail = jnp.moveaxis(ref[:, -2:], 0, -1)
         h_N = terminal_adjoint(scheme, core.model, core.ric.R[0], tail[-1], "finite")
-        return backward_sweep(core.maps, ref, h_N, terminal_step(core.model, tail),
-                              public=False)
+        return backward_sweep(core.sweep[0], ref, h_N, terminal_step(core.model, tail),
+                              public=False, chunk=1)
 
     def forward(core, ref, x0, h0, hs):
-        return forward_sweep(scheme, core, core.maps, ref, x0, h0, hs, {"u"})
+        return forward_sweep(scheme, core, core.sweep, ref, x0, h0, hs, {"u"}, chunk=1)
 
     h = jax.jit(adjoint)(core, r)
     h0, hs, _ = jax.jit(backward)(core, ref)

@@ -38,7 +38,7 @@ from lqtjax.core.forward import forward_pass  # noqa: E402
 from lqtjax.core.linalg import mv  # noqa: E402
 from lqtjax.core.schemes import SCHEMES  # noqa: E402
 from lqtjax.core.strategies import Sequential  # noqa: E402
-from lqtjax.core.sweep import backward_sweep, forward_sweep  # noqa: E402
+from lqtjax.core.sweep import backward_sweep, chunk_for, forward_sweep  # noqa: E402
 
 
 def _times(fn, args, repeats):
@@ -118,12 +118,14 @@ def sweep_stages(plan, ref, x0):
     def backward(r):
         tail = jnp.moveaxis(r[:, -2:], 0, -1)
         h_N = terminal_adjoint(scheme, model, core.ric.R[0], tail[-1], plan.horizon)
-        return backward_sweep(core.maps, r, h_N, terminal_step(model, tail), public=True)
+        return backward_sweep(core.sweep[0], r, h_N, terminal_step(model, tail), public=True,
+                              chunk=chunk_for(S.OUTPUTS))
 
     h0, hs, _ = jax.jit(backward)(r)
 
     def forward(r, x0, h0, hs):
-        return forward_sweep(scheme, core, core.maps, r, x0, h0, hs, set(S.OUTPUTS))
+        return forward_sweep(scheme, core, core.sweep, r, x0, h0, hs, set(S.OUTPUTS),
+                             chunk=chunk_for(S.OUTPUTS))
 
     return [("backward sweep (h, both layouts)", backward, (r,)),
             ("forward sweep (x, u, y, cost, checks)", forward, (r, x0_l, h0, hs))]
@@ -175,6 +177,7 @@ def main(argv=None):
                                         outputs=outputs)
                 for sweeps in ((True, False) if swept else (False,)):
                     Sequential.sweeps = sweeps  # read when solve_core is traced
+                    jax.clear_caches()  # so that the other variant's trace is not reused
                     try:
                         c, r, _ = _times(whole, (plan, ref, x0), args.repeats)
                     finally:

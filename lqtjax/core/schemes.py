@@ -208,18 +208,19 @@ class Continuous:
     # of one product with [x_k; h_{k+1}; r_k; r_{k+1}] (one fused kernel a step, not six)
     u_ahead = 1  # step k gives u_{k+1}; u_0 comes from sweep_start
 
-    def sweep_matrix(self, model: Model, gains: Gains, maps, want_cost: bool):
-        """``(M, const)``: ``M (N, rows, 2n+2p)`` maps ``[x_k; h_{k+1}; r_k; r_{k+1}]`` to
-        ``[x_{k+1}; u_{k+1}]`` and, for the cost, ``λ_{k+1}``; ``const = (F, Lw', R0, n, m)``."""
-        R0, Kx, Kh, Kr = gains.lam
+    def sweep_matrix(self, model: Model, gains: Gains, maps):
+        """``(M, M_lam)``: ``M (N, n+m, 2n+2p)`` maps ``[x_k; h_{k+1}; r_k; r_{k+1}]`` to
+        ``[x_{k+1}; u_{k+1}]``, ``M_lam (N, n, 2n+2p)`` to ``λ_{k+1}`` (the cost's)."""
+        _, Kx, Kh, Kr = gains.lam
+        lam = jnp.concatenate([Kx, Kh, Kr], axis=-1)
+        M = jnp.concatenate([jnp.concatenate([maps.Phi, maps.fwd_h, maps.fwd_r], axis=-1),
+                             jnp.einsum("mi,kij->kmj", gains.F[0], lam)], axis=1)
+        return M, lam
+
+    def sweep_const(self, model: Model, gains: Gains):
+        """The constants of ``sweep_start``/``sweep_step``: ``(F, Lw', R0, n, m)``."""
         F = gains.F[0]
-        n, m = F.shape[1], F.shape[0]
-        lam = jnp.concatenate([Kx, Kh, Kr], axis=-1)  # λ_{k+1}, (N, n, 2n+2p)
-        rows = [jnp.concatenate([maps.Phi, maps.fwd_h, maps.fwd_r], axis=-1),
-                jnp.einsum("mi,kij->kmj", F, lam)]
-        if want_cost:
-            rows.append(lam)
-        return jnp.concatenate(rows, axis=1), (F, model.aux.Lw.T, R0, n, m)
+        return F, model.aux.Lw.T, gains.lam[0], F.shape[1], F.shape[0]
 
     def sweep_start(self, const, x0: Array, h0: Array):
         """``(state, u_0)``: the state is ``λ_0 = R_0 x_0 + h_0`` ``(n, B)``."""
@@ -315,17 +316,18 @@ class Discrete:
 
     u_ahead = 0  # step k gives u_k; u_N repeats u_{N-1}
 
-    def sweep_matrix(self, model: Model, gains: Gains, maps, want_cost: bool):
-        """``(M, const)``: ``M (N, n+m, 2n+2p)`` maps ``[x_k; h_{k+1}; r_k; r_{k+1}]`` to
-        ``[x_{k+1}; u_k]``; ``const = (Q, P, D, n, m)``."""
-        del want_cost
+    def sweep_matrix(self, model: Model, gains: Gains, maps):
+        """``(M, None)``: ``M (N, n+m, 2n+2p)`` maps ``[x_k; h_{k+1}; r_k; r_{k+1}]`` to
+        ``[x_{k+1}; u_k]``."""
         G, F = gains.G[:-1], gains.F[:-1]
-        m, n = G.shape[-2:]
         zero = jnp.zeros((*G.shape[:-1], maps.fwd_r.shape[-1]), G.dtype)
-        rows = [jnp.concatenate([maps.Phi, maps.fwd_h, maps.fwd_r], axis=-1),
-                jnp.concatenate([G, F, zero], axis=-1)]
+        return jnp.concatenate([jnp.concatenate([maps.Phi, maps.fwd_h, maps.fwd_r], axis=-1),
+                                jnp.concatenate([G, F, zero], axis=-1)], axis=1), None
+
+    def sweep_const(self, model: Model, gains: Gains):
+        """The constants of ``sweep_start``/``sweep_step``: ``(Q, P, D, n, m)``."""
         W = model.weights
-        return jnp.concatenate(rows, axis=1), (W.Q, W.P, model.system.D, n, m)
+        return W.Q, W.P, model.system.D, gains.G.shape[-1], gains.G.shape[-2]
 
     def sweep_start(self, const, x0: Array, h0: Array):
         """``(state, None)``: the state is the last control ``(m, B)``."""

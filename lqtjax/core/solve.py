@@ -33,7 +33,7 @@ from lqtjax.core.solution import (  # noqa: F401 (re-exported: lqtjax.core.solve
 )
 from lqtjax.core.step_maps import StepMaps, broadcast_maps, step_maps
 from lqtjax.core.strategies import STRATEGIES, Blocked, Parallel, Sequential
-from lqtjax.core.sweep import backward_sweep, chunk_for, forward_sweep, staged
+from lqtjax.core.sweep import backward_sweep, chunk_for, forward_sweep, staged, sweep_matrices
 from lqtjax.core.system import LinearSystem
 from lqtjax.core.weights import Weights, as_matrices
 
@@ -89,6 +89,8 @@ class Core(NamedTuple):
         gains: the scheme's ``Gains`` (``G (N+1, m, n)``, ...).
         model_ok: ``()`` bool, the plant and the weights are finite.
         model_bits: ``()`` int, their ``STATUS_*`` bits.
+        sweep: for a strategy with ``sweeps`` (sequential), the stacked per-step matrices of
+            :func:`lqtjax.core.sweep.sweep_matrices`; else ``None``.
     """
 
     model: Model
@@ -97,6 +99,7 @@ class Core(NamedTuple):
     gains: Gains
     model_ok: Array
     model_bits: Array
+    sweep: tuple | None = None
 
 
 def prepare_core(system, W, n_steps: int, *, dt, method, horizon, strategy) -> Core:
@@ -107,7 +110,11 @@ def prepare_core(system, W, n_steps: int, *, dt, method, horizon, strategy) -> C
     ric = riccati_pass(scheme, model, strat, n_steps, horizon)  # once for the whole batch
     maps = step_maps(model.element, ric.R[1:] if horizon == "finite" else ric.R[:1])
     gains = scheme.gains(model, ric.R)
-    return Core(model, ric, maps, gains, *model_status(system, W))
+    sweep = None
+    if getattr(strat, "sweeps", False):
+        sweep = sweep_matrices(scheme, model, gains,
+                               maps if horizon == "finite" else broadcast_maps(maps, n_steps))
+    return Core(model, ric, maps, gains, *model_status(system, W), sweep)
 
 
 def solve_core(core: Core, reference, x0, *, dt, method, horizon, strategy, outputs):
@@ -133,8 +140,9 @@ def solve_core(core: Core, reference, x0, *, dt, method, horizon, strategy, outp
     h_N = terminal_adjoint(scheme, model, ric.R[0], tail[-1], horizon)
     if getattr(strat, "sweeps", False):
         T = chunk_for(want)
-        h0, hs, h = backward_sweep(maps, r, h_N, h_prev, public="h" in want, chunk=T)
-        fields = forward_sweep(scheme, core, maps, r, x0, h0, hs, want, chunk=T)
+        mats = core.sweep or sweep_matrices(scheme, model, core.gains, maps)
+        h0, hs, h = backward_sweep(mats[0], r, h_N, h_prev, public="h" in want, chunk=T)
+        fields = forward_sweep(scheme, core, mats, r, x0, h0, hs, want, chunk=T)
         fields["h"] = h
     else:
         fields = staged(core, strat, scheme, maps, r, x0, h_N, h_prev, want)

@@ -71,12 +71,20 @@ def _finite(a: Array) -> Array:
     return jnp.all(jnp.isfinite(a), axis=(0, 1))
 
 
-def backward_sweep(maps, r: Array, h_final: Array, h_prev: Array | None, *, public: bool,
-                   chunk: int | None = None):
+def sweep_matrices(scheme, model, gains, maps) -> tuple:
+    """``(M_b, M, M_lam)``: the stacked per-step matrices of the two sweeps (``maps`` with
+    ``K = N``): ``M_b = [Phi', adj_r] (N, n, n+2p)`` and the scheme's ``sweep_matrix``.
+    Reference-independent: :func:`lqtjax.core.solve.prepare_core` computes them once."""
+    M_b = jnp.concatenate([jnp.swapaxes(maps.Phi, -1, -2), maps.adj_r], axis=-1)
+    return (M_b, *scheme.sweep_matrix(model, gains, maps))
+
+
+def backward_sweep(M_b: Array, r: Array, h_final: Array, h_prev: Array | None, *,
+                   public: bool, chunk: int | None = None):
     """The adjoint (17) backward, from the references in the caller's layout.
 
     Args:
-        maps: ``StepMaps`` with ``K = N``.
+        M_b: ``(N, n, n+2p)`` from :func:`sweep_matrices`.
         r: ``(B, N+1, p)`` references.
         h_final: ``(n, B)`` ``h_N``.
         h_prev: ``(n, B)`` ``h_{N-1}`` computed apart (finite horizon,
@@ -91,8 +99,7 @@ def backward_sweep(maps, r: Array, h_final: Array, h_prev: Array | None, *, publ
     n = h_final.shape[0]
     T = chunk_length(N, CHUNK if chunk is None else chunk)
     C = N // T
-    M = jnp.concatenate([jnp.swapaxes(maps.Phi, -1, -2), maps.adj_r], axis=-1)  # (N, n, n+2p)
-    xs = (jnp.arange(C), M.reshape((C, T, *M.shape[1:])))
+    xs = (jnp.arange(C), M_b.reshape((C, T, *M_b.shape[1:])))
     buf = jnp.zeros((B, N + 1, n), h_final.dtype) if public else None
 
     def step(h_next, xs):
@@ -117,14 +124,14 @@ def backward_sweep(maps, r: Array, h_final: Array, h_prev: Array | None, *, publ
     return h0, hs, buf
 
 
-def forward_sweep(scheme, core, maps, r: Array, x0: Array, h0: Array, hs: Array, want,
+def forward_sweep(scheme, core, mats, r: Array, x0: Array, h0: Array, hs: Array, want,
                   chunk: int | None = None):
     """The trajectory (19), the control, ``y``, the cost and the checks, in one sweep forward.
 
     Args:
         scheme: the scheme object (its ``sweep_*`` methods).
         core: ``lqtjax.core.solve.Core`` (model, gains).
-        maps: ``StepMaps`` with ``K = N``.
+        mats: :func:`sweep_matrices`.
         r: ``(B, N+1, p)`` references; ``x0 (n, B)``; ``h0 (n, B)`` and ``hs`` from
             :func:`backward_sweep`.
         want: the set of outputs asked for.
@@ -140,7 +147,10 @@ def forward_sweep(scheme, core, maps, r: Array, x0: Array, h0: Array, hs: Array,
     T = chunk_length(N, CHUNK if chunk is None else chunk)
     C = N // T
     want_u, want_cost = bool(want & {"u", "cost"}), "cost" in want
-    M, const = scheme.sweep_matrix(core.model, core.gains, maps, want_cost)
+    const = scheme.sweep_const(core.model, core.gains)
+    _, M, M_lam = mats
+    if want_cost and M_lam is not None:  # the cost's λ_{k+1} rows below x_{k+1}, u
+        M = jnp.concatenate([M, M_lam], axis=1)
     xs = (jnp.arange(C), hs, M.reshape((C, T, *M.shape[1:])))
     dtype = x0.dtype
     bufs = {name: jnp.zeros((B, N + 1, k), dtype)
