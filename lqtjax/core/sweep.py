@@ -17,9 +17,11 @@ stages did in passes of their own over the ``(N+1, ·, B)`` arrays:
   and ``y = D x`` (those asked for) are written into the caller's layout.
 
 Against the stage-by-stage path (a pass over ``(N+1, ·, B)`` arrays per stage, six separate
-products a forward step, the layout copies in and out) that is 4-9x less time at B = 1024
-(``experiments/bench_solve.py --sections sweeps``). What remains above the memory floor is mostly
-the transposed writes of x, y and h (batch-last in the sweep, batch-first for the caller).
+products a forward step, the layout copies in and out) that is 1.9-2.6x less time with all
+outputs and 3-5x with u only at B = 1024, N = 4000, 2 DOF, float32 on the 2-core CPU
+(``experiments/bench_solve.py --sections sweeps``, experiments/README.md). What remains above
+the memory floor is mostly the transposed writes of x, y and h (batch-last in the sweep,
+batch-first for the caller: about 25 ms per written column of B (N+1) numbers there).
 
 The stacked products are the stage-by-stage path's sums regrouped (``u = (F K) z`` where that
 path has ``F (K z)``; the cost's sum runs in another order), so the two agree to rounding
