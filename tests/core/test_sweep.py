@@ -115,6 +115,10 @@ def test_sweeps_equal_staged_passes(case):
     sol = lqt.solve_plan(plan, r, x0, outputs=outputs)
     for f in set(outputs) & set(FIELDS):
         np.testing.assert_array_equal(getattr(sol, f), getattr(got, f))
+    if method == "continuous" and horizon == "finite" and dtype == "float64":
+        same = plan.solve(r, x0, outputs=outputs)  # Plan.solve is solve_plan
+        for f in set(outputs) & set(FIELDS):
+            np.testing.assert_array_equal(getattr(same, f), getattr(sol, f))
 
 
 def dense_discrete(system, weights, r, x0, n_steps):
