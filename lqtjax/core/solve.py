@@ -413,7 +413,8 @@ def solve(system: LinearSystem, weights: Weights, reference: ArrayLike, dt: floa
             ``"infinite_paper"``: the same gain with the paper's ``h(t_f) = 0`` (43), which
             releases the reference near the end. S does not enter an infinite-horizon design but
             still enters ``cost``.
-        strategy: ``"sequential"`` (``lax.scan``), ``"blocked"`` (two-level scans,
+        strategy: ``"sequential"`` (``lax.scan``; the per-reference half as the two sweeps of
+            :mod:`lqtjax.core.sweep`), ``"blocked"`` (two-level scans,
             O(sqrt N) depth, compiles like sequential), ``"parallel"``
             (``lax.associative_scan``, O(log N) depth), ``"fused"`` (the adjoint and forward
             passes as Pallas kernels, one per pass, for large batches on a GPU; interpreted,
