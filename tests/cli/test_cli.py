@@ -535,15 +535,14 @@ def test_hard_limits_from_the_command_line(tmp_path, capsys):
     # and cut corners by more than 5 % of their extent, so they are reported (exit 3), while
     # the limits themselves hold
     limited = [*common, "--vmax", str(vmax), "--amax", str(amax)]
+    # (a looser --max-deviation accepts such paths: test_corner_cutting_is_not_feasible)
     assert cli.main([*limited, "--out", str(out)]) == 3
     summary = json.loads(capsys.readouterr().out)
+    assert summary["not_feasible"]
     assert set(summary["not_feasible"].values()) == {"deviation above the bound"}
     assert summary["max_violation"] <= 1e-3
-    assert cli.main([*limited, "--out", str(out), "--max-deviation", "1"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    assert summary["not_feasible"] == {} and summary["max_violation"] <= 1e-3
     got = np.load(out / "trajectories.npz")
-    assert got["feasible"].all()
+    assert (~got["feasible"]).sum() == len(summary["not_feasible"])
     tol = 1e-3
     assert np.abs(got["x"][..., 2:]).max() <= vmax * (1 + tol)  # states (q, q'): q' per axis
     assert np.abs(got["u"]).max() <= amax * (1 + tol)

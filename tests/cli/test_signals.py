@@ -65,7 +65,7 @@ def test_every_subcommand_exits_at_once_on_a_signal(tmp_path, command, sig, code
             "tune": ["tune", "--config", str(tmp_path / "tune.toml"), "--out", str(out)],
             "reproduce": ["reproduce", "--only", "paper", "--out", str(out)]}[command]
     child = _start(args, tmp_path)
-    _busy(child, 4.0)
+    _busy(child, 2.5)  # past its imports (1.2 s of CPU), compiling or computing
     sent = time.monotonic()
     child.send_signal(sig)
     try:

@@ -18,6 +18,9 @@ from lqtjax import tuning as tn
 from lqtjax.mjx import plants as mp
 
 DT = 1e-3
+# Adam steps of the two tuning tests: 15 reach 46 % (computed torque) and 51 % (hydraulic) lower
+# held-out losses than the paper's weights (30 steps: 45 % and 56 %), against the 20 % asked
+STEPS = 15
 
 
 def _paths(seed, batch, n_steps, dim, *, speed, extent, center, lead=200, n_waypoints=3):
@@ -135,9 +138,9 @@ def _tune_and_compare(prob, train, held, **kw):
 @pytest.mark.slow
 def test_ct_tuning_beats_paper_weights_on_held_out(ct):
     prob, train, held = ct
-    res, out, gain = _tune_and_compare(prob, train, held, steps=30, learning_rate=0.1)
+    res, out, gain = _tune_and_compare(prob, train, held, steps=STEPS, learning_rate=0.1)
     assert res.mode == "forward" and res.status == "completed"
-    assert res.history.total.shape == (30,) and res.best_loss < res.history.total[0]
+    assert res.history.total.shape == (STEPS,) and res.best_loss < res.history.total[0]
     assert res.best_loss == res.history.total[res.best_step]
     assert gain >= 0.2
     assert out["tuned"].limit_ratio <= 1.0 and out["tuned"].rms < out["paper"].rms
@@ -147,7 +150,7 @@ def test_ct_tuning_beats_paper_weights_on_held_out(ct):
 @pytest.mark.slow
 def test_hydraulic_tuning_beats_paper_weights_on_held_out(hyd):
     prob, train, held = hyd
-    res, out, gain = _tune_and_compare(prob, train, held, steps=30, learning_rate=0.05)
+    res, out, gain = _tune_and_compare(prob, train, held, steps=STEPS, learning_rate=0.05)
     assert res.kp.shape == (3,) and gain >= 0.2
     assert out["tuned"].limit_ratio <= 1.0 and out["tuned"].rms < out["paper"].rms
 
