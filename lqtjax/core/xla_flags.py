@@ -12,6 +12,14 @@ import os
 # from 3.3-5.1 s to 2.1-4.0 s (2-core CPU, jaxlib 0.10.2) while the run takes the same time and
 # gives the same bits (B = 1024, N = 4000, float32: 1.37 s against 1.40 s). jaxlib 0.11 no longer
 # knows the flag (an unknown flag aborts the process), so it is set for jaxlib 0.10 only.
+# XLA:CPU runs a while loop as one compiled kernel only when its carried state is below a byte
+# threshold; above it each iteration is dispatched as thunks. A float64 discrete forward sweep
+# at B = 1 (x, h, u: about 1.5 KB) was above the default and took 1.6-1.7 ms where the float32
+# one took 0.3 ms; with the threshold at 4096 bytes it takes 0.13 ms, and solve_plan at B = 1,
+# N = 4000 falls from 2.1-7.6 ms to 0.30 ms (experiments/bench_plan.py --breakdown, one process
+# each, jaxlib 0.10.2). Larger loops (batches) are not affected, and the run of five test files
+# (fuzz, schemes, laws, constrained, solve_grad) took the same CPU time (92-94 s) with and without
+# it. Set for jaxlib 0.10, the version it was measured on.
 # A flag the user's XLA_FLAGS already names (either value) is left as the user set it.
 
 
@@ -27,7 +35,9 @@ def _jaxlib_version() -> tuple[int, int]:
 
 
 _FLAGS = ("--xla_cpu_enable_concurrency_optimized_scheduler=false",
-          *(("--xla_cpu_use_fusion_emitters=false",) if _jaxlib_version() == (0, 10) else ()))
+          *(("--xla_cpu_use_fusion_emitters=false",
+             "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=4096")
+            if _jaxlib_version() == (0, 10) else ()))
 
 
 def _add_flags(flags: str, wanted=_FLAGS) -> str:
