@@ -46,7 +46,7 @@ Convergence (issue 19):
   and, for 2 axes of the double integrator, 1000) the largest median fell from 385 to 100
   iterations and the largest 99th percentile from 2996 to 454 (float64) and from 4260 to 1476
   (float32); ~95 % of the paths stop polished. In float32, where the penalty is capped,
-  polishing refines the multipliers at least ``admm.CAPPED_REFINE`` = 20 times per
+  polishing refines the multipliers at least ``iteration.CAPPED_REFINE`` = 20 times per
   factorisation (3 left active final rows 1e-3 off their bounds): the largest float32 99th
   percentile over the 12 families measured again fell from 1476 to 309
   (``experiments/README.md``).

@@ -3,21 +3,19 @@
 Under ``vmap`` a ``lax.while_loop`` runs until its slowest lane: a batch of B paths costs B
 times its slowest path's iterations, whatever the others need (``experiments/bench_limits.py``,
 B = 64: median 50 iterations, largest 1190). Here the loop of
-:func:`lqtjax.constrained.admm._path_solve` is split into its start, its *rounds* (ADMM checks
-up to the next polishing point, then one polishing attempt; without polishing, one check) and
-its end, and a batch runs ``chunk`` rounds at a time (without polishing, ``polish_every``
-iterations' worth of checks): after each chunk the unfinished paths are gathered into the
-smallest slice of a fixed menu of sizes (``B``, then ``B / 4``, ``B / 16``, ... down to
-``min_lanes``: static shapes, each compiled once) that holds them, and only that slice runs
-on; the results are scattered back. A path runs the operations of ``_path_solve`` in the same
-order (the rounds of a chunk stop on the same tests), so each path's result is that of the
-uncompacted solve up to rounding (another compilation of the same operations; a polishing
-attempt is a threshold test, so a path may stop one round earlier or later on the same
-solution, ``tests/constrained/test_lanes.py``). Paths may run on different factorisations
-(``f_index``: ``time_scale``'s factor per path) and a subset may be solved alone (``active``).
-
-The code duplicates ``_path_solve``'s ``outer`` and ``round_`` (the loop there cannot be
-resumed from an iterate): a change to that loop must be made here too.
+:func:`lqtjax.constrained.iteration._path_solve` runs in pieces (its ``resume`` and ``rounds``:
+a *round* is ADMM checks up to the next polishing point, then one polishing attempt; without
+polishing, one check), and a batch runs ``chunk`` rounds at a time (without polishing,
+``polish_every`` iterations' worth of checks): after each chunk the unfinished paths are
+gathered into the smallest slice of a fixed menu of sizes (``B``, then ``B / 4``, ``B / 16``,
+... down to ``min_lanes``: static shapes, each compiled once) that holds them, and only that
+slice runs on; the results are scattered back. A path runs the operations of ``_path_solve``
+in the same order (the rounds of a chunk stop on the same tests; the loop is the same code),
+so each path's result is that of the uncompacted solve up to rounding (another compilation of
+the same operations; a polishing attempt is a threshold test, so a path may stop one round
+earlier or later on the same solution, ``tests/constrained/test_lanes.py``). Paths may run on
+different factorisations (``f_index``: ``time_scale``'s factor per path) and a subset may be
+solved alone (``active``).
 
 The cost is one host round trip per chunk (the count of unfinished paths picks the slice) and
 a gather and a scatter of the iterate (its Anderson memory included) per chunk.
@@ -30,82 +28,11 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import lax
 
-from lqtjax.constrained import anderson
-from lqtjax.constrained.admm import (
-    _admm_step,
-    _check,
-    _inf,
-    _Iterate,
-    _pack,
-    _polished,
-    _unpack,
-)
-from lqtjax.constrained.problem import MAX_ITER, SOLVED, Settings
+from lqtjax.constrained.iteration import _parts, _path_solve, _start
+from lqtjax.constrained.problem import SOLVED, Settings
 
 __all__ = ["sizes", "solve_lanes"]
-
-
-def _parts(f, rows, W, D, dt, s: Settings, r, x0, tgtN, bounds):
-    """``(round, finish)`` of :func:`lqtjax.constrained.admm._path_solve` for one path (its
-    ``outer`` and ``round_``, the same operations; ``finish`` the violation of an iterate)."""
-    rows = rows._replace(lo=bounds[0], hi=bounds[1], loN=bounds[2], hiN=bounds[3])
-    ref = (-dt * r[:-1] @ (D.T @ W.Q).T, -D.T @ W.S @ r[-1], x0, tgtN)
-
-    def inner(_, carry):
-        w, aa = carry
-        new = _admm_step(f, rows, s.alpha, ref, w)[0]
-        if not s.anderson:
-            return new, aa
-        weight = jnp.concatenate([jnp.broadcast_to(f.rho[w.rung], w.z.shape).ravel(),
-                                  f.rhoN[w.rung]])
-        nxt, aa = anderson.step(aa, _pack(f, w), _pack(f, new), weight)
-        return _unpack(f, rows, nxt, w), aa
-
-    def outer(c: _Iterate) -> _Iterate:
-        w, aa = lax.fori_loop(0, s.check_every - 1, inner, (c.warm, c.aa))
-        new, x, u, zt, ztN = _admm_step(f, rows, s.alpha, ref, w)
-        prim, dual, st, balance, sc = _check(f, rows, W, D, dt, s, r, w, new, x, u, zt, ztN)
-        it = c.it + s.check_every
-        st = jnp.where((st < 0) & (it >= s.max_iter), MAX_ITER, st).astype(jnp.int32)
-        step = jnp.round(jnp.log(balance) / np.log(s.rho_step)).astype(jnp.int32)
-        move = (st < 0) & jnp.isfinite(balance)
-        move = move & (jnp.abs(jnp.log(balance)) > np.log(s.rho_tolerance))
-        move = move & ((c.it // s.check_every) % s.adapt_every == 0)
-        step = jnp.where(move, step, 0)
-        rung = jnp.clip(new.rung + step, 0, f.rho.shape[0] - 1).astype(jnp.int32)
-        aa = jax.tree.map(lambda a, b: jnp.where(rung != new.rung, a, b), anderson.reset(aa), aa)
-        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa, sc, c.polished)
-
-    if s.polish:
-        attempt = partial(_polished, f, rows, W, D, dt, s, r, ref, None)
-
-        def round_(c: _Iterate) -> _Iterate:
-            until = jnp.where(c.it < s.polish_start, s.polish_start, c.it + s.polish_every)
-            c = lax.while_loop(lambda d: (d.status < 0) & (d.it < until), outer, c)
-            return attempt(c)
-    else:
-        round_ = outer
-
-    def finish(out: _Iterate):
-        zt = out.x[:-1] @ rows.Cx.T + out.u @ rows.Cu.T
-        ztN = rows.CN @ out.x[-1] - tgtN
-        return jnp.maximum(
-            _inf(jnp.maximum(jnp.maximum(rows.lo - zt, zt - rows.hi), 0.0)),
-            _inf(jnp.maximum(jnp.maximum(rows.loN - ztN, ztN - rows.hiN), 0.0) * rows.relN))
-
-    return round_, finish
-
-
-def _start(f, rows, s: Settings, x0, N, warm) -> _Iterate:
-    """The iterate :func:`lqtjax.constrained.admm._path_solve` starts from."""
-    n, m, dtype = x0.shape[0], rows.Cu.shape[1], x0.dtype
-    return _Iterate(warm, jnp.zeros((N + 1, n), dtype), jnp.zeros((N, m), dtype),
-                    jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
-                    jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype),
-                    anderson.empty(max(s.anderson, 1), _pack(f, warm).shape[0], dtype),
-                    jnp.zeros((2,), dtype), jnp.zeros((), bool))
 
 
 def _take(tree, idx):
@@ -116,9 +43,9 @@ def _take(tree, idx):
 def _init(f, rows, data, warm, active, settings):
     """The start of every path; a path not ``active`` starts finished (``SOLVED``) and never
     moves (its result is the start: the caller ignores it)."""
-    N = data[0].shape[1] - 1
+    N, m = data[0].shape[1] - 1, rows.Cu.shape[1]
     g = jax.tree.map(lambda a: a[0], f)  # the shapes only
-    c = jax.vmap(lambda x0, w: _start(g, rows, settings, x0, N, w))(data[1], warm)
+    c = jax.vmap(lambda x0, w: _start(g, settings, x0, N, m, w))(data[1], warm)
     return c._replace(status=jnp.where(active, c.status, SOLVED).astype(jnp.int32))
 
 
@@ -128,10 +55,8 @@ def _chunk(f, rows, W, D, data, state, idx, settings, rounds):
     into ``state``; path ``i`` on the factor ``f[data.f_index[i]]``."""
     def one(f, d, c):
         r, x0, tgt, b, dt, _ = d
-        round_, _ = _parts(f, rows, W, D, dt, settings, r, x0, tgt, b)
-        body = lambda k_c: (k_c[0] + 1, round_(k_c[1]))  # noqa: E731
-        return lax.while_loop(lambda k_c: (k_c[1].status < 0) & (k_c[0] < rounds), body,
-                              (jnp.zeros((), jnp.int32), c))[1]
+        return _path_solve(f, rows, W, D, dt, settings, r, x0, tgt, c.warm, b, resume=c,
+                           rounds=rounds)[0]
 
     d = _take(data, idx)
     sub = jax.vmap(one)(_take(f, d[5]), d, _take(state, idx))
@@ -142,7 +67,7 @@ def _chunk(f, rows, W, D, data, state, idx, settings, rounds):
 def _finish(f, rows, W, D, data, state, settings):
     def one(f, d, c):
         r, x0, tgt, b, dt, _ = d
-        return _parts(f, rows, W, D, dt, settings, r, x0, tgt, b)[1](c)
+        return _parts(f, rows, W, D, dt, settings, r, x0, tgt, b)[3](c)
 
     return jax.vmap(one)(_take(f, data[5]), data, state)
 

@@ -106,7 +106,7 @@ class Settings(NamedTuple):
             float32, where a larger penalty costs the factorisation its precision).
         polish_refine: multiplier updates on each factorisation (removing the penalty's bias
             by about ``polish_sigma`` each); where ``polish_sigma`` is capped (float32: about
-            87) at least ``admm.CAPPED_REFINE`` = 20.
+            87) at least ``iteration.CAPPED_REFINE`` = 20.
         polish_passes: at most this many factorisations per attempt (primal-dual active-set
             corrections between them, until the set repeats).
 

@@ -12,8 +12,9 @@ from jax import Array, lax
 from jax.typing import ArrayLike
 
 from lqtjax.constrained import lanes
-from lqtjax.constrained.admm import _path_solve, _rhos
+from lqtjax.constrained.admm import _rhos
 from lqtjax.constrained.factor import _factor
+from lqtjax.constrained.iteration import _path_solve
 from lqtjax.constrained.problem import verdict
 
 __all__ = ["resample", "retime"]
