@@ -34,6 +34,18 @@ from lqtjax.constrained.problem import (
 # multipliers of a settled but wrong active set have wrong signs that the biased ones hid; the
 # passes need them to correct the set. float64 is unchanged (experiments/README.md)
 CAPPED_REFINE = 20
+# Iterative-refinement steps of each polishing solve (polish._correct) per dtype: float64's
+# Riccati solves meet the stopping rule; float32's of a long horizon do not (the long fuzz
+# draw double integrator, 2 axes, N = 2000, seed 4: the candidates on the optimum's own active
+# set 1.4-17x the dual tolerance, and the ADMM frozen at a float32 fixed point of the same
+# accuracy: max_iter), one step brings them under it (experiments/README.md)
+CORRECT_BELOW_FLOAT64 = 1
+
+
+def _corrections(dtype) -> int:
+    """Refinement steps of the polishing solves in ``dtype``: 0 in float64, else
+    ``CORRECT_BELOW_FLOAT64``."""
+    return 0 if np.finfo(dtype).eps < 1e-10 else CORRECT_BELOW_FLOAT64
 
 
 def _pack(f, w: WarmStart) -> Array:
@@ -255,7 +267,7 @@ def _polished(f, rows, W, D, dt, s: Settings, r, ref, axis_name, c: _Iterate) ->
     # least CAPPED_REFINE refinements there (float64 keeps polish_refine)
     refine = s.polish_refine if sigma >= s.polish_sigma else max(s.polish_refine, CAPPED_REFINE)
     cand = polish.polish(f, rows, W, D, dt, ref, c.warm, unit, unitN, sigma, refine,
-                         s.polish_passes)
+                         s.polish_passes, _corrections(c.x.dtype))
     share = None if axis_name is None else partial(_peers, c, axis_name)
     prim, dual, st, _, sc = _check(f, rows, W, D, dt, s, r, cand.warm, cand.warm, cand.x,
                                    cand.u, cand.zt, cand.ztN, share)

@@ -91,6 +91,29 @@ def _refine(f, rows, ref, K, Hinv, act, bnd, lam, sig, sigN, refine: int):
     return x, u, zt, ztN, lam
 
 
+def _correct(f, rows, W, D, dt, ref, K, Hinv, act, sig, sigN, out):
+    """One step of iterative refinement of :func:`_refine`'s last solve ``out = (x, u, zt, ztN,
+    (λ, λN))``: the gradient of its penalised problem at ``(x, u)`` (the stage and final
+    partials, the penalty's multiplier ``λ`` that the last update returned) in the working
+    precision, and the LQ step ``-H⁻¹ g`` on the same factorisation (``x0 = 0``) that cancels
+    it. In exact arithmetic the step is zero; in float32 the Riccati solves of a long horizon
+    leave a gradient error that the stopping rule sees (issue 19: N = 2000, 1.4-17x the dual
+    tolerance, while the float64 optimum rounded to float32 meets it with a 20x margin), and
+    one step removes it. Returns ``out`` corrected, ``λ`` moved with the rows."""
+    qx_ref, qN_ref, x0, tgtN = ref
+    x, u, zt, ztN, (lam, lamN) = out
+    (a, aN), s, sN = act, jnp.where(act[0], sig, 0.0), jnp.where(act[1], sigN, 0.0)
+    gx = dt * x[:-1] @ (D.T @ W.Q @ D).T + qx_ref + lam @ rows.Cx
+    gu = dt * u @ W.P.T + lam @ rows.Cu
+    gN = (D.T @ W.S @ D) @ x[-1] + qN_ref + rows.CN.T @ lamN
+    dx, du = _lq(f._replace(K=K, Hinv=Hinv), jnp.zeros_like(x0), gx, gu, gN, 0)
+    x, u = x + dx, u + du
+    zt2, ztN2 = x[:-1] @ rows.Cx.T + u @ rows.Cu.T, rows.CN @ x[-1] - tgtN
+    lam = jnp.where(a, lam + s * (zt2 - zt), 0.0)
+    lamN = jnp.where(aN, lamN + sN * (ztN2 - ztN), 0.0)
+    return x, u, zt2, ztN2, (lam, lamN)
+
+
 def _guess(y, lo, hi):
     """Active set and bound values from multipliers ``y``: upper where ``y > 0``, lower where
     ``y < 0`` (an open side is never active)."""
@@ -109,7 +132,7 @@ def _update(lam, zt, up, dn, lo, hi):
 
 
 def polish(f: _Factor, rows, W, D, dt, ref, warm: WarmStart, unit: Array, unitN: Array,
-           sigma: float, refine: int, passes: int) -> Candidate:
+           sigma: float, refine: int, passes: int, correct: int = 0) -> Candidate:
     """A polished candidate of one path from its ADMM point ``warm``.
 
     Args:
@@ -119,7 +142,9 @@ def polish(f: _Factor, rows, W, D, dt, ref, warm: WarmStart, unit: Array, unitN:
         warm: the ADMM's ``z, y (N, c)``, ``zN, yN (c_N,)``.
         unit, unitN: ``(c,)``, ``(c_N,)`` ``1 / (a_i' H^-1 a_i)``, the rows' curvature units.
         sigma: the penalty relative to those units; ``refine`` multiplier updates per
-        factorisation; ``passes`` factorisations (active-set corrections between them).
+        factorisation; ``passes`` factorisations (active-set corrections between them);
+        ``correct`` steps of iterative refinement of each factorisation's last solve
+        (:func:`_correct`).
 
     Returns:
         a :class:`Candidate` (to be verified by the stopping rule).
@@ -132,9 +157,11 @@ def polish(f: _Factor, rows, W, D, dt, ref, warm: WarmStart, unit: Array, unitN:
         a, aN = up | dn, upN | dnN
         K, Hinv = _factor_tv(f, W, D, rows, dt, jnp.where(a, sig, 0.0),
                              jnp.where(aN, sigN, 0.0))
-        x, u, zt, ztN, (lam, lamN) = _refine(f, rows, ref, K, Hinv, (a, aN), (b, bN),
-                                             (jnp.where(a, y, 0.0), jnp.where(aN, yN, 0.0)),
-                                             sig, sigN, refine)
+        out = _refine(f, rows, ref, K, Hinv, (a, aN), (b, bN),
+                      (jnp.where(a, y, 0.0), jnp.where(aN, yN, 0.0)), sig, sigN, refine)
+        for _ in range(correct):
+            out = _correct(f, rows, W, D, dt, ref, K, Hinv, (a, aN), sig, sigN, out)
+        x, u, zt, ztN, (lam, lamN) = out
         y2 = _update(lam, zt, up, dn, rows.lo, rows.hi)
         yN2 = _update(lamN, ztN, upN, dnN, rows.loN, rows.hiN)
         same = jnp.all(jnp.sign(y2) == jnp.sign(y)) & jnp.all(jnp.sign(yN2) == jnp.sign(yN))
