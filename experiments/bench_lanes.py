@@ -13,7 +13,13 @@ verdicts, and samples within 1e-3 of the extent (the compacted search keeps the 
 probe's solution, the plain one re-solves at its factors: both within the stopping tolerance).
 
     python experiments/bench_lanes.py [--batch 16] [--cases 6joint] [--methods time_scale]
-        [--out results/bench_lanes.json]
+        [--compare compact|polish_warm] [--out results/bench_lanes.json]
+
+``--compare polish_warm`` times instead the compacted search at two values of
+``Settings.polish_warm`` (``--polish-warm none,10``: the first polishing attempt of a probe
+warm-started from an earlier feasible one at ``polish_start`` as a cold one's, or after 10
+iterations), the same columns (``plain``: the first value, ``compact``: the second in the
+JSON).
 """
 
 from __future__ import annotations
@@ -39,16 +45,22 @@ from lqtjax import constrained as C  # noqa: E402
 WEIGHTS = lqt.Weights(Q=1e4, P=1e-2)
 
 
-def call(method, problem, B, compact, a):
+def call(method, problem, B, variant, a):
+    """One search; ``variant``: ``compact=`` (``--compare compact``) or the compacted search with
+    ``Settings.polish_warm =`` it (``--compare polish_warm``)."""
     system, limits, refs, x0, wps, times, n_steps = problem
+    settings, compact = SETTINGS, variant
+    if a.compare == "polish_warm":
+        pw = [None if v == "none" else int(v) for v in a.polish_warm.split(",")]
+        settings, compact = SETTINGS._replace(polish_warm=pw[int(variant)]), True
     if method == "time_scale":
         sol = C.time_scale(system, WEIGHTS, refs[:B], a.dt, limits, x0[:B],
                            max_deviation=a.max_deviation, steps=a.steps, deviation="path",
-                           settings=SETTINGS, compact=compact)
+                           settings=settings, compact=compact)
         return sol, sol.scale
     seg = C.segment_scale(system, WEIGHTS, wps[:B], times[:B], a.dt, limits, x0[:B],
                           n_steps=n_steps, max_deviation=a.max_deviation, s_max=a.s_max,
-                          steps=a.seg_steps, rounds=a.rounds, settings=SETTINGS,
+                          steps=a.seg_steps, rounds=a.rounds, settings=settings,
                           compact=compact)
     return seg.solution, seg.factors
 
@@ -77,11 +89,19 @@ def main(argv=None):
     ap.add_argument("--s-max", type=float, default=4.0)
     ap.add_argument("--seg-steps", type=int, default=6)
     ap.add_argument("--rounds", type=int, default=8)
+    ap.add_argument("--compare", default="compact", choices=("compact", "polish_warm"),
+                    help="what the two columns differ in: compact=False/True, or (both "
+                         "compacted) Settings.polish_warm=False/True")
+    ap.add_argument("--polish-warm", default="none,10",
+                    help="with --compare polish_warm: Settings.polish_warm of the two columns")
     ap.add_argument("--out", type=Path, default=Path("results/bench_lanes.json"))
     a = ap.parse_args(argv)
     rows = []
-    head = (f"{'case':7}{'method':15}{'B':>6}{'plain ms/path':>15}{'compact ms/path':>17}"
-            f"{'speed-up':>10}{'compile plain/compact s':>25}{'same':>6}")
+    names = (("plain", "compact") if a.compare == "compact" else
+             tuple(f"pw={v}" for v in a.polish_warm.split(",")))
+    head = (f"{'case':7}{'method':15}{'B':>6}{names[0] + ' ms/path':>15}"
+            f"{names[1] + ' ms/path':>17}{'speed-up':>10}"
+            f"{'compile ' + names[0] + '/' + names[1] + ' s':>25}{'same':>6}")
     print(head, flush=True)
     for case in a.cases.split(","):
         spec = CASES[case]
@@ -111,7 +131,12 @@ def main(argv=None):
                        max_y_diff_over_extent=dy,
                        feasible=int(np.sum(np.asarray(c["sol"].feasible))),
                        iterations_max=int(np.asarray(p["sol"].iterations).max()),
-                       iterations_median=float(np.median(np.asarray(p["sol"].iterations))))
+                       iterations_median=float(np.median(np.asarray(p["sol"].iterations))),
+                       iterations_median_compact=float(np.median(np.asarray(
+                           c["sol"].iterations))),
+                       iterations_max_compact=int(np.asarray(c["sol"].iterations).max()),
+                       compare=a.compare, factors_plain=p["s"].tolist(),
+                       factors_compact=c["s"].tolist())
             rows.append(row)
             print(f"{case:7}{method:15}{a.batch:>6}{1e3 * p['t'] / a.batch:>15.1f}"
                   f"{1e3 * c['t'] / a.batch:>17.1f}{row['speedup']:>10.2f}"

@@ -49,7 +49,11 @@ Convergence (issue 19):
   polishing refines the multipliers at least ``iteration.CAPPED_REFINE`` = 20 times per
   factorisation (3 left active final rows 1e-3 off their bounds): the largest float32 99th
   percentile over the 12 families measured again fell from 1476 to 309
-  (``experiments/README.md``).
+  (``experiments/README.md``). Each float32 polishing solve ends with one step of iterative
+  refinement (``polish._correct``): float32's Riccati solves of a long horizon leave a gradient
+  error above the dual tolerance (N = 2000: up to 17x) that the step removes. A warm start
+  (nonzero multipliers) may make its first attempt early (``Settings.polish_warm``; off by
+  default: it did not pay on a CPU).
 
 **Per axis.** A problem that separates into axes (a chain of integrators per axis, diagonal
 weights, each limit and terminal row on one axis) is solved as one ADMM per axis, the axes as

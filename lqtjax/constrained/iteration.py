@@ -75,6 +75,7 @@ class _Iterate(NamedTuple):
     aa: anderson.Memory
     scales: Array  # (2,) the primal and dual scales of the last check (see _check)
     polished: Array  # () bool: the iterate is a verified polished solution (polish.py)
+    attempts: Array  # () int32: polishing attempts made while running
 
 
 def _admm_step(f, rows, alpha, ref, warm):
@@ -182,15 +183,22 @@ def _parts(f, rows, W, D, dt, s: Settings, r, x0, tgtN, bounds, axis_name=None):
         step = jnp.where(move, step, 0)
         rung = jnp.clip(new.rung + step, 0, f.rho.shape[0] - 1).astype(jnp.int32)
         aa = jax.tree.map(lambda a, b: jnp.where(rung != new.rung, a, b), anderson.reset(aa), aa)
-        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa, sc, c.polished)
+        return _Iterate(new._replace(rung=rung), x, u, it, st, prim, dual, aa, sc, c.polished,
+                        c.attempts)
 
     if s.polish:
         attempt = partial(_polished, f, rows, W, D, dt, s, r, ref, axis_name)
 
         def round_(c: _Iterate) -> _Iterate:
             # ADMM checks up to the next polishing point, then one polishing attempt (a round,
-            # not a lax.cond per check: under vmap a cond runs both branches on every check)
+            # not a lax.cond per check: under vmap a cond runs both branches on every check).
+            # With polish_warm a start with multipliers (a warm start: its active set guessed)
+            # makes its first attempt after polish_warm iterations (the first round is the
+            # only one before any attempt; 0: a round of no checks)
             until = jnp.where(c.it < s.polish_start, s.polish_start, c.it + s.polish_every)
+            if s.polish_warm is not None:
+                first = (c.attempts == 0) & _has_multipliers(c.warm)
+                until = jnp.where(first, min(s.polish_warm, s.polish_start), until)
             c = lax.while_loop(lambda d: (d.status < 0) & (d.it < until), outer, c)
             return attempt(c)
     else:
@@ -213,7 +221,7 @@ def _start(f, s: Settings, x0, N: int, m: int, warm: WarmStart) -> _Iterate:
                     jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
                     jnp.asarray(jnp.inf, dtype), jnp.asarray(jnp.inf, dtype),
                     anderson.empty(max(s.anderson, 1), _pack(f, warm).shape[0], dtype),
-                    jnp.zeros((2,), dtype), jnp.zeros((), bool))
+                    jnp.zeros((2,), dtype), jnp.zeros((), bool), jnp.zeros((), jnp.int32))
 
 
 def _path_solve(f, rows, W, D, dt, s: Settings, r, x0, tgtN, warm: WarmStart, bounds,
@@ -272,9 +280,15 @@ def _polished(f, rows, W, D, dt, s: Settings, r, ref, axis_name, c: _Iterate) ->
     prim, dual, st, _, sc = _check(f, rows, W, D, dt, s, r, cand.warm, cand.warm, cand.x,
                                    cand.u, cand.zt, cand.ztN, share)
     ok = (c.status < 0) & (st == SOLVED)
+    c = c._replace(attempts=c.attempts + (c.status < 0).astype(jnp.int32))
     new = c._replace(warm=cand.warm, x=cand.x, u=cand.u, status=jnp.asarray(SOLVED, jnp.int32),
                      prim=prim, dual=dual, scales=sc, polished=jnp.ones((), bool))
     return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, c)
+
+
+def _has_multipliers(w: WarmStart) -> Array:
+    """``()`` bool: some multiplier of ``w`` is nonzero (a warm start; a cold one has none)."""
+    return jnp.any(w.y != 0) | jnp.any(w.yN != 0)
 
 
 def _peers(c: _Iterate, axis_name, scale_p, scale_d):

@@ -109,6 +109,15 @@ class Settings(NamedTuple):
             87) at least ``iteration.CAPPED_REFINE`` = 20.
         polish_passes: at most this many factorisations per attempt (primal-dual active-set
             corrections between them, until the set repeats).
+        polish_warm: a path started from nonzero multipliers (a warm start, e.g. ``sol.warm``
+            or the previous probe of :func:`time_scale` / :func:`segment_scale`) makes its
+            first polishing attempt after this many iterations (a multiple of
+            ``check_every``; at most ``polish_start``; 0: before any iteration, on the warm
+            start's active set, ``iterations = 0`` when accepted), then at ``polish_start``
+            and every ``polish_every`` as a cold start; ``None`` (default): as a cold start.
+            Not the default: on the cases of ``experiments/bench_lanes.py`` it cut the
+            iterations of the kept ``time_scale`` probes (50 -> 10 or 0) but not the time
+            (0.6-1.2x on a loaded 2-core CPU; ``experiments/README.md``).
 
     Defaults chosen on the families of ``experiments/limits_convergence.py``: over ρ in
     {0.1, 0.3, 1}, memory {5, 10, 20}, ``alpha`` {1.0, 1.6, 1.8}, ``check_every`` {5, 10}, the
@@ -136,6 +145,7 @@ class Settings(NamedTuple):
     polish_sigma: float = 1e6
     polish_refine: int = 3
     polish_passes: int = 10
+    polish_warm: int | None = None
 
 
 DEFAULT_SETTINGS = Settings()
@@ -274,6 +284,11 @@ def check_settings(settings: Settings) -> None:
         if isinstance(v, bool) or not isinstance(v, int) or v < ce or v % ce:
             raise ValueError(f"settings.{name} must be a positive multiple of check_every "
                              f"({ce}), got {v!r}")
+    pw = settings.polish_warm
+    if pw is not None and (isinstance(pw, bool) or not isinstance(pw, int) or pw < 0
+                           or pw % ce):
+        raise ValueError(f"settings.polish_warm must be None or a non-negative multiple of "
+                         f"check_every ({ce}), got {pw!r}")
     if not settings.polish_sigma > 0:
         raise ValueError(f"settings.polish_sigma must be positive, got {settings.polish_sigma!r}")
     for name, least in (("polish_passes", 1), ("polish_refine", 0)):

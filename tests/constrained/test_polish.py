@@ -75,10 +75,16 @@ def test_polished_solution_equals_the_dense_qp(sine):
     assert float(sol.violation) <= 1e-9
     # the polished (z, y) warm-starts the ADMM: it stops at its first check, by its own test
     again = C.solve_constrained(system, W, ref, dt, limits, terminal=term, warm_start=sol.warm,
-                                settings=EARLY)
+                                settings=EARLY._replace(polish_warm=None))
     assert int(again.iterations) == EARLY.check_every and int(again.status) == C.SOLVED
     assert not bool(again.polished)
     np.testing.assert_allclose(again.u[:-1], u, atol=1e-6 * np.abs(u).max())
+    # with polish_warm = 0 its active set is polished first: no ADMM iteration
+    first = C.solve_constrained(system, W, ref, dt, limits, terminal=term, warm_start=sol.warm,
+                                settings=EARLY._replace(polish_warm=0))
+    assert int(first.iterations) == 0 and int(first.status) == C.SOLVED
+    assert bool(first.polished) and bool(first.feasible)
+    np.testing.assert_allclose(first.u[:-1], u, atol=1e-7 * np.abs(u).max())
 
 
 def test_a_wrong_active_set_is_rejected(sine):
