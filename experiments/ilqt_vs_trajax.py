@@ -33,9 +33,11 @@ trajax is not on PyPI under that name (PyPI's ``trajax`` is another project): in
 ``PYTHONPATH``; without it the trajax rows are skipped with a message. Measured figures:
 experiments/README.md.
 
-Each (problem, B) group runs in its own subprocess under the time left of ``--budget`` s (a
-compile that runs for minutes costs that group only; it is recorded as timed out), the groups
-in order of B, and the JSON is rewritten after each (``complete: false`` until the end). Float64
+Each (problem, B) group runs in its own subprocess under ``--timeout`` s or what is left of
+``--budget`` s, whichever is less (a compile that runs for minutes costs that group only; it is
+recorded as timed out, with its progress), B = 1 of every problem first, then the JAX problems
+by B, the MJX arm's larger batches last, and the JSON is rewritten after each (``complete:
+false`` until the end). Float64
 (x64), ``jax_default_matmul_precision = "highest"`` (no TF32 on a GPU, for trajax too; lqt.ilqt
 sets it itself).
 
@@ -43,7 +45,8 @@ Usage::
 
     PYTHONPATH=.:/path/to/trajax-src python experiments/ilqt_vs_trajax.py \\
         [--out results/ilqt_vs_trajax.json] [--problems pendulum,arm,mjx_arm]
-        [--batches 1,256] [--repeats 3] [--budget 450] [--quick] [--vmap-rows]
+        [--batches 1,256] [--repeats 3] [--budget 450] [--timeout 240] [--quick]
+        [--vmap-rows]
 
 On a GPU: ``--batches 1,256,4096``. ``--quick``: B = 1 and 4, one repeat (for testing).
 ``--vmap-rows``: also ``lqt.ilqt`` of one path ``jax.vmap``-ed over the batch
@@ -250,6 +253,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--budget", type=float, default=450.0,
                     help="seconds for the whole run; each group gets what is left")
+    ap.add_argument("--timeout", type=float, default=240.0,
+                    help="seconds for one problem and batch (compile included)")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--vmap-rows", action="store_true",
                     help="also time lqt.ilqt vmap-ed over single paths (the batch-first layout "
@@ -270,36 +275,39 @@ def main(argv=None):
     out.parent.mkdir(parents=True, exist_ok=True)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(HERE.parent), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    for B in sorted(batches):
-        for name in problems:
-            left = args.budget - (time.perf_counter() - start)
-            if left < 10:
-                skipped.append({"problem": name, "B": B, "why": "out of budget"})
-                continue
-            cmd = [sys.executable, __file__, "--worker", json.dumps([name, B]), "--repeats",
-                   str(repeats)] + (["--vmap-rows"] if args.vmap_rows else [])
-            t = time.perf_counter()
-            try:
-                done = subprocess.run(cmd, capture_output=True, text=True, env=env,
-                                      timeout=left)
-            except subprocess.TimeoutExpired as err:
-                tail = err.stderr.decode() if isinstance(err.stderr, bytes) else err.stderr
-                skipped.append({"problem": name, "B": B, "progress": (tail or "")[-600:],
-                                "why": f"did not finish in the {left:.0f} s left"})
-                print(f"{name} B = {B}: timed out after {left:.0f} s", flush=True)
+    # B = 1 of every problem first, then the JAX problems by B, the MJX arm's batches last
+    # (trajax's vmap-ed MJX iteration is the slowest group: 73 s a call at B = 32 on a CPU)
+    jobs = sorted(((name, B) for B in batches for name in problems),
+                  key=lambda j: (j[1] > 1 and j[0] == "mjx_arm", j[1]))
+    for name, B in jobs:
+        left = min(args.budget - (time.perf_counter() - start), args.timeout)
+        if left < 10:
+            skipped.append({"problem": name, "B": B, "why": "out of budget"})
+            continue
+        cmd = [sys.executable, __file__, "--worker", json.dumps([name, B]), "--repeats",
+               str(repeats)] + (["--vmap-rows"] if args.vmap_rows else [])
+        t = time.perf_counter()
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True, env=env,
+                                  timeout=left)
+        except subprocess.TimeoutExpired as err:
+            tail = err.stderr.decode() if isinstance(err.stderr, bytes) else err.stderr
+            skipped.append({"problem": name, "B": B, "progress": (tail or "")[-600:],
+                            "why": f"did not finish in {left:.0f} s"})
+            print(f"{name} B = {B}: timed out after {left:.0f} s", flush=True)
+        else:
+            if done.returncode != 0:
+                skipped.append({"problem": name, "B": B, "why": done.stderr[-1500:]})
+                print(f"{name} B = {B}: failed\n{done.stderr[-1500:]}", flush=True)
             else:
-                if done.returncode != 0:
-                    skipped.append({"problem": name, "B": B, "why": done.stderr[-1500:]})
-                    print(f"{name} B = {B}: failed\n{done.stderr[-1500:]}", flush=True)
-                else:
-                    sys.stderr.write(done.stderr[-400:])
-                    res = json.loads(done.stdout.strip().splitlines()[-1])
-                    report.update(machine=res["machine"], trajax=res["trajax"])
-                    for r in res["rows"]:
-                        r["group_wall_s"] = time.perf_counter() - t
-                    rows.extend(res["rows"])
-                    print_rows(res["rows"])
-            out.write_text(json.dumps(report, indent=1))
+                sys.stderr.write(done.stderr[-400:])
+                res = json.loads(done.stdout.strip().splitlines()[-1])
+                report.update(machine=res["machine"], trajax=res["trajax"])
+                for r in res["rows"]:
+                    r["group_wall_s"] = time.perf_counter() - t
+                rows.extend(res["rows"])
+                print_rows(res["rows"])
+        out.write_text(json.dumps(report, indent=1))
     report.update(complete=True, wall_s=time.perf_counter() - start)
     out.write_text(json.dumps(report, indent=1))
     print(f"wrote {out} in {report['wall_s']:.0f} s")
