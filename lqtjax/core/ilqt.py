@@ -108,7 +108,9 @@ class ILQTSolution(NamedTuple):
         u: ``(..., N, m)`` controls.
         y: ``(..., N+1, p)`` outputs.
         K: ``(..., N, m, n)`` feedback gains of the last LQ step (around the last linearisation):
-            ``u_k + K_k (x_k - x[k])`` is the locally optimal feedback law.
+            ``u_k + K_k (x_k - x[k])`` is the locally optimal feedback law (linearised at the
+            iterate before the last line search; zero rows for inputs held at a limit;
+            :func:`lqtjax.core.ilqt_gains.feedback_gains` recomputes them at ``(x, u)``).
         cost: ``(...)`` the true cost J of ``(x, u)``.
         iterations: ``(...)`` int32 accepted steps.
         status: ``(...)`` int32: ``CONVERGED`` (0), ``MAX_ITER`` (1), ``LINE_SEARCH_FAILED``
