@@ -128,19 +128,34 @@ class Parallel:
     name = "parallel"
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
+        """``(N+1, n, n)`` R_k backward from ``R_final``, in ``bit_length(N)`` levels.
+
+        The element is the same at every step, so the suffix from k to N is its power
+        ``E^(N-k)``: the powers ``E^(2^j)`` come from repeated squaring (one ``lax.scan``), and
+        level j applies ``E^(2^j)`` to every R_k whose remaining step count ``N - k`` has bit j
+        set (powers of one element commute, so the order of the levels does not matter). One
+        traced level body, so the compile does not grow with N (``lax.associative_scan``
+        unrolls ``2 log2 N`` levels of the combine and its LU solves: 4.4 s of backend compile
+        at N = 4000 on the 2-core CPU, against 0.5 s here).
+        """
         n = R_final.shape[0]
+        levels = max(1, n_steps.bit_length())
         C = element.Lc @ element.Lc.T
-        A = jnp.broadcast_to(element.A, (n_steps, n, n))
-        Cs = jnp.broadcast_to(C, (n_steps, n, n))
-        Js = jnp.broadcast_to(element.J, (n_steps, n, n))
-        zero = jnp.zeros((1, n, n), R_final.dtype)
-        elems = (jnp.concatenate([A, zero]), jnp.concatenate([Cs, zero]),
-                 jnp.concatenate([Js, R_final[None]]))
 
-        def combine(later, earlier):  # reverse scan: fn(later suffix, earlier element)
-            return _combine_elements(earlier, later)
+        def square(E, _):
+            return _combine_elements(E, E), E
 
-        _, _, R = jax.lax.associative_scan(combine, elems, reverse=True)
+        _, powers = jax.lax.scan(square, (element.A, C, element.J), None, length=levels)
+        remaining = jnp.arange(n_steps, -1, -1)  # N - k for k = 0..N
+        apply = jax.vmap(_apply_element, in_axes=(None, 0))
+
+        def level(R, xs):
+            E, j = xs
+            take = ((remaining >> j) & 1).astype(bool)[:, None, None]
+            return jnp.where(take, apply(E, R), R), None
+
+        R0 = jnp.broadcast_to(R_final, (n_steps + 1, n, n))
+        R, _ = jax.lax.scan(level, R0, (powers, jnp.arange(levels)))
         return R
 
     def backward(self, Phi: Array, c: Array, h_final: Array) -> Array:
