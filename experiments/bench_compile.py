@@ -8,7 +8,18 @@ reads from its log the time spent tracing (``Finished tracing``), lowering to St
 compilation``) beside the command's wall time, how many programs were compiled and the
 largest compiles. Prints a table and writes JSON.
 
+``--strategies`` measures, in this process, the compile of ``lqt.solve`` per strategy instead:
+``jax.jit(f).trace(...)``, ``.lower()`` and ``.compile()`` timed separately (caches cleared
+before each), for a 2-DOF double integrator (``di``) and a coupled n = 4 plant (``coupled``),
+per method, dtype and N, finite horizon, B = 1; ``parallel_assoc`` is the parallel strategy
+with its Riccati pass as the ``lax.associative_scan`` it was before issue 20 (kept here as the
+baseline of the same run); ``--grad`` times ``jax.grad`` of the summed cost w.r.t. the
+reference instead of the solve. Rows are written to the JSON as they finish.
+
     python experiments/bench_compile.py [--out results/bench_compile.json] [-- generate options]
+    python experiments/bench_compile.py --strategies [--plants di,coupled]
+        [--methods continuous,discrete] [--dtypes float64,float32] [--steps 40,400,4000]
+        [--names sequential,blocked,parallel,parallel_assoc] [--grad]
 """
 
 from __future__ import annotations
@@ -53,8 +64,17 @@ def parse(log: str) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("results/bench_compile.json"))
+    ap.add_argument("--strategies", action="store_true", help="the per-strategy grid instead")
+    ap.add_argument("--plants", default="di,coupled")
+    ap.add_argument("--methods", default="continuous,discrete")
+    ap.add_argument("--dtypes", default="float64,float32")
+    ap.add_argument("--steps", default="40,400,4000")
+    ap.add_argument("--names", default="sequential,blocked,parallel,parallel_assoc")
+    ap.add_argument("--grad", action="store_true")
     ap.add_argument("generate", nargs="*", help="extra options for lqtjax generate (after --)")
     args = ap.parse_args(argv)
+    if args.strategies:
+        return run_grid(args)
     env = dict(os.environ, JAX_LOG_COMPILES="1", JAX_ENABLE_COMPILATION_CACHE="false")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     env["PYTHONPATH"] = os.pathsep.join([str(HERE.parent), env.get("PYTHONPATH", "")])
@@ -83,6 +103,115 @@ def main(argv=None):
     args.out.write_text(json.dumps(report, indent=1))
     print(f"wrote {args.out}")
     return done.returncode
+
+
+def _plant(kind, dtype):
+    """``di``: two double integrators (n = 4, m = 2, p = 2); ``coupled``: a seeded Hurwitz
+    n = 4 plant with m = p = 2."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    import lqtjax as lqt
+
+    if kind == "di":
+        A = np.kron(np.eye(2), [[0.0, 1.0], [0.0, 0.0]])
+        B = np.kron(np.eye(2), [[0.0], [1.0]])
+        D = np.kron(np.eye(2), [[1.0, 0.0]])
+    else:
+        rng = np.random.default_rng(0)
+        M = rng.normal(size=(4, 4))
+        A = M - (np.linalg.eigvals(M).real.max() + 0.5) * np.eye(4)
+        B, D = rng.normal(size=(4, 2)), rng.normal(size=(2, 4))
+    system = lqt.LinearSystem(*(jnp.asarray(a, dtype) for a in (A, B, D)))
+    weights = lqt.Weights(*(jnp.asarray(w * np.eye(2), dtype) for w in (100.0, 1.0, 10.0)))
+    return system, weights
+
+
+def _assoc_riccati(self, element, R_final, n_steps):
+    """The parallel Riccati pass before issue 20: ``lax.associative_scan`` of the elements."""
+    import jax
+    import jax.numpy as jnp
+
+    from lqtjax.core.strategies import _combine_elements
+
+    n = R_final.shape[0]
+    C = element.Lc @ element.Lc.T
+    zero = jnp.zeros((1, n, n), R_final.dtype)
+    elems = tuple(jnp.concatenate([jnp.broadcast_to(a, (n_steps, n, n)), last])
+                  for a, last in ((element.A, zero), (C, zero), (element.J, R_final[None])))
+    _, _, R = jax.lax.associative_scan(lambda later, earlier: _combine_elements(earlier, later),
+                                       elems, reverse=True)
+    return R
+
+
+def compile_times(plant, method, dtype, strategy, n_steps, grad=False) -> dict:
+    """Trace, lower and backend-compile seconds of one ``lqt.solve`` (or its gradient)."""
+    import jax
+    import jax.numpy as jnp
+
+    import lqtjax as lqt
+    from lqtjax.core import strategies
+
+    system, weights = _plant(plant, dtype)
+    name = "parallel" if strategy == "parallel_assoc" else strategy
+
+    def f(r):
+        return lqt.solve(system, weights, r, 0.01, method=method, strategy=name)
+
+    if grad:
+        f = jax.grad(lambda r: f(r).cost.sum())
+    r = jnp.zeros((n_steps + 1, 2), dtype)
+    saved = strategies.Parallel.riccati
+    if strategy == "parallel_assoc":
+        strategies.Parallel.riccati = _assoc_riccati
+    try:
+        jax.clear_caches()
+        t0 = time.perf_counter()
+        traced = jax.jit(f).trace(r)
+        t1 = time.perf_counter()
+        lowered = traced.lower()
+        t2 = time.perf_counter()
+        lowered.compile()
+        t3 = time.perf_counter()
+    finally:
+        strategies.Parallel.riccati = saved
+    return {"trace_s": t1 - t0, "lower_s": t2 - t1, "backend_compile_s": t3 - t2,
+            "total_s": t3 - t0, "jaxpr_eqns": len(traced.jaxpr.eqns),
+            "stablehlo_lines": lowered.as_text().count("\n")}
+
+
+def run_grid(args) -> int:
+    """The ``--strategies`` grid: a table, and the JSON rewritten after every row."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    rows = []
+    report = {"python": sys.version.split()[0], "cpu_count": os.cpu_count(),
+              "backend": jax.default_backend(), "jax": jax.__version__,
+              "grad": args.grad, "rows": rows}
+    print(f"{'plant':8s} {'method':10s} {'dtype':7s} {'strategy':14s} {'N':>5s} {'trace':>6s} "
+          f"{'lower':>6s} {'compile':>7s} {'total':>6s} {'x seq':>6s}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    for plant in args.plants.split(","):
+        for method in args.methods.split(","):
+            for dtype in args.dtypes.split(","):
+                for n_steps in map(int, args.steps.split(",")):
+                    base = None
+                    for strategy in args.names.split(","):
+                        t = compile_times(plant, method, dtype, strategy, n_steps, args.grad)
+                        if strategy == "sequential":
+                            base = t["total_s"]
+                        t["vs_sequential"] = t["total_s"] / base if base else None
+                        rows.append({"plant": plant, "method": method, "dtype": dtype,
+                                     "strategy": strategy, "n_steps": n_steps, **t})
+                        ratio = f"{t['vs_sequential']:6.2f}" if base else f"{'':6s}"
+                        print(f"{plant:8s} {method:10s} {dtype:7s} {strategy:14s} {n_steps:5d} "
+                              f"{t['trace_s']:6.2f} {t['lower_s']:6.2f} "
+                              f"{t['backend_compile_s']:7.2f} {t['total_s']:6.2f} {ratio}",
+                              flush=True)
+                        args.out.write_text(json.dumps(report, indent=1))
+    print(f"wrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
