@@ -128,35 +128,40 @@ class Parallel:
     name = "parallel"
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
-        """``(N+1, n, n)`` R_k backward from ``R_final``, in ``bit_length(N)`` levels.
+        """``(N+1, n, n)`` R_k backward from ``R_final``, in ``L = bit_length(N)`` levels.
 
-        The element is the same at every step, so the suffix from k to N is its power
-        ``E^(N-k)``: the powers ``E^(2^j)`` come from repeated squaring (one ``lax.scan``), and
-        level j applies ``E^(2^j)`` to every R_k whose remaining step count ``N - k`` has bit j
-        set (powers of one element commute, so the order of the levels does not matter). One
-        traced level body, so the compile does not grow with N (``lax.associative_scan``
-        unrolls ``2 log2 N`` levels of the combine and its LU solves: 4.4 s of backend compile
-        at N = 4000 on the 2-core CPU, against 0.5 s here).
+        The element is the same at every step, so R after ``m`` steps back from ``R_N`` is its
+        power ``E^m`` applied to ``R_N``; the powers ``E^(2^j)`` come from repeated squaring
+        (one ``lax.scan``). Level j knows R for ``m < 2^j`` and applies ``E^(2^j)`` to them,
+        which gives ``m < 2^(j+1)``: each level applies one power to the first half of a
+        ``2^L``-long buffer (fixed shapes, so the levels are one ``lax.scan`` body; about
+        ``N/2 log2 N`` applications in all). One traced level body, so the compile does not
+        grow with N: ``lax.associative_scan`` unrolled ``2 log2 N`` levels of the combine and
+        its LU solves (4.4 s of backend compile at N = 4000 on the 2-core CPU, twice per solve
+        with the finite-horizon fallback of ``riccati_pass``).
         """
         n = R_final.shape[0]
-        levels = max(1, n_steps.bit_length())
+        levels = max(1, n_steps.bit_length())  # 2^L > N: the buffer holds m = 0..N
+        half = 2 ** (levels - 1)
         C = element.Lc @ element.Lc.T
 
         def square(E, _):
             return _combine_elements(E, E), E
 
         _, powers = jax.lax.scan(square, (element.A, C, element.J), None, length=levels)
-        remaining = jnp.arange(n_steps, -1, -1)  # N - k for k = 0..N
         apply = jax.vmap(_apply_element, in_axes=(None, 0))
+        m = jnp.arange(2 * half)
+        pad = jnp.zeros((half, n, n), R_final.dtype)
 
-        def level(R, xs):
-            E, j = xs
-            take = ((remaining >> j) & 1).astype(bool)[:, None, None]
-            return jnp.where(take, apply(E, R), R), None
+        def level(buf, xs):  # buf[m]: R after m steps back, known for m < s = 2^j
+            E, s = xs
+            Y = jnp.concatenate([pad, apply(E, buf[:half]), pad])
+            shifted = jax.lax.dynamic_slice_in_dim(Y, half - s, 2 * half)  # [p] = Y'[p - s]
+            return jnp.where(((m >= s) & (m < 2 * s))[:, None, None], shifted, buf), None
 
-        R0 = jnp.broadcast_to(R_final, (n_steps + 1, n, n))
-        R, _ = jax.lax.scan(level, R0, (powers, jnp.arange(levels)))
-        return R
+        buf = jnp.broadcast_to(R_final, (2 * half, n, n))
+        buf, _ = jax.lax.scan(level, buf, (powers, 2 ** jnp.arange(levels)))
+        return buf[n_steps::-1]
 
     def backward(self, Phi: Array, c: Array, h_final: Array) -> Array:
         n = Phi.shape[-1]
