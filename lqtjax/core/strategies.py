@@ -15,10 +15,12 @@ two sweeps of :mod:`lqtjax.core.sweep` (the control, outputs, cost and checks in
 run all ``K = N / L`` blocks side by side, a short scan of ``K`` steps links the blocks, and a
 last side-by-side scan fills every block in (``O(sqrt N)`` depth, about twice the work of
 sequential; one traced scan body per level, so it compiles like sequential).
-:class:`Parallel` runs them as ``lax.associative_scan`` (O(log N) depth: best on a GPU): the
-Riccati recursion by composing elements (Särkkä & García-Fernández, "Temporal parallelization of
-dynamic programming and linear quadratic control", IEEE TAC 2023), the affine recursions by
-composing affine maps, whose matrix products are shared by the batch. Both return the same
+:class:`Parallel` runs them in O(log N) depth (best on a GPU): the Riccati recursion by
+composing elements (Särkkä & García-Fernández, "Temporal parallelization of dynamic programming
+and linear quadratic control", IEEE TAC 2023), as powers of the one constant element by repeated
+squaring in a ``lax.scan`` over ``log2 N`` levels (one traced body: its compile does not grow
+with N); the affine recursions as ``lax.associative_scan`` of affine maps, whose matrix products
+are shared by the batch. Both return the same
 arrays (tested against each other). Per-reference arrays are batch-last, ``(N+1, n, B)``.
 
 :class:`lqtjax.core.fused.Fused` (``"fused"``) runs the two per-reference passes as Pallas
@@ -123,7 +125,8 @@ def _combine_elements(e_i, e_j):
 
 
 class Parallel:
-    """``lax.associative_scan`` over time: O(log N) depth, O(N log N) work at most."""
+    """O(log N) depth: the Riccati pass by repeated squaring (``N/2 log2 N`` element
+    applications), the affine passes by ``lax.associative_scan`` (O(N) work)."""
 
     name = "parallel"
 
