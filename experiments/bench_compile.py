@@ -155,11 +155,10 @@ def compile_times(plant, method, dtype, strategy, n_steps, grad=False) -> dict:
     system, weights = _plant(plant, dtype)
     name = "parallel" if strategy == "parallel_assoc" else strategy
 
-    def f(r):
+    def solve(r):
         return lqt.solve(system, weights, r, 0.01, method=method, strategy=name)
 
-    if grad:
-        f = jax.grad(lambda r: f(r).cost.sum())
+    f = jax.grad(lambda r: solve(r).cost.sum()) if grad else solve
     r = jnp.zeros((n_steps + 1, 2), dtype)
     saved = strategies.Parallel.riccati
     if strategy == "parallel_assoc":
