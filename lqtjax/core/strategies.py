@@ -135,17 +135,21 @@ class Parallel:
 
         The element is the same at every step, so R after ``m`` steps back from ``R_N`` is its
         power ``E^m`` applied to ``R_N``; the powers ``E^(2^j)`` come from repeated squaring
-        (one ``lax.scan``). Level j knows R for ``m < 2^j`` and applies ``E^(2^j)`` to them,
-        which gives ``m < 2^(j+1)``: each level applies one power to the first half of a
-        ``2^L``-long buffer (fixed shapes, so the levels are one ``lax.scan`` body; about
-        ``N/2 log2 N`` applications in all). One traced level body, so the compile does not
-        grow with N: ``lax.associative_scan`` unrolled ``2 log2 N`` levels of the combine and
-        its LU solves (4.4 s of backend compile at N = 4000 on the 2-core CPU, twice per solve
-        with the finite-horizon fallback of ``riccati_pass``).
+        (one ``lax.scan``). Level j, from the largest power down, knows R at the multiples of
+        ``2^(j+1)`` and applies ``E^(2^j)`` to them, which gives the odd multiples of ``2^j``
+        (the down-sweep of a tree scan). The large powers are so applied to ``R_N`` and the
+        values near it, the small ones outermost: applying a large power to a value already
+        rounded amplifies that rounding on an unstable plant (an earlier order lost 40x in u
+        on the fuzz suite's stiff-terminal draw). Each level gathers and scatters a fixed
+        ``2^(L-1)`` values (about ``N/2 log2 N`` applications in all; out-of-range ones are
+        dropped), so the levels are one ``lax.scan`` body and the compile does not grow with
+        N: ``lax.associative_scan`` unrolled ``2 log2 N`` levels of the combine and its LU
+        solves (4.4 s of backend compile at N = 4000 on the 2-core CPU, twice per solve with
+        the finite-horizon fallback of ``riccati_pass``).
         """
         n = R_final.shape[0]
-        levels = max(1, n_steps.bit_length())  # 2^L > N: the buffer holds m = 0..N
-        half = 2 ** (levels - 1)
+        levels = max(1, n_steps.bit_length())  # 2^L > N: the buffer holds m = 0..2^L - 1
+        size = 2 ** levels
         C = element.Lc @ element.Lc.T
 
         def square(E, _):
@@ -153,17 +157,16 @@ class Parallel:
 
         _, powers = jax.lax.scan(square, (element.A, C, element.J), None, length=levels)
         apply = jax.vmap(_apply_element, in_axes=(None, 0))
-        m = jnp.arange(2 * half)
-        pad = jnp.zeros((half, n, n), R_final.dtype)
+        i = jnp.arange(size // 2)
 
-        def level(buf, xs):  # buf[m]: R after m steps back, known for m < s = 2^j
+        def level(buf, xs):  # buf[m]: R after m steps back; known at the multiples of 2 s
             E, s = xs
-            Y = jnp.concatenate([pad, apply(E, buf[:half]), pad])
-            shifted = jax.lax.dynamic_slice_in_dim(Y, half - s, 2 * half)  # [p] = Y'[p - s]
-            return jnp.where(((m >= s) & (m < 2 * s))[:, None, None], shifted, buf), None
+            src = i * (2 * s)
+            Y = apply(E, jnp.take(buf, src, axis=0, mode="clip"))
+            return buf.at[src + s].set(Y, mode="drop"), None
 
-        buf = jnp.broadcast_to(R_final, (2 * half, n, n))
-        buf, _ = jax.lax.scan(level, buf, (powers, 2 ** jnp.arange(levels)))
+        buf = jnp.broadcast_to(R_final, (size, n, n))
+        buf, _ = jax.lax.scan(level, buf, (powers, 2 ** jnp.arange(levels)), reverse=True)
         return buf[n_steps::-1]
 
     def backward(self, Phi: Array, c: Array, h_final: Array) -> Array:

@@ -84,6 +84,7 @@ def eqn_count(n_steps):
 
 
 def test_parallel_riccati_program_does_not_grow_with_n():
-    # 220 measured at every N; the associative scan it replaced: 1897 at N = 4000
+    # 216 measured at every N; the associative scan it replaced: 1897 at N = 4000
     counts = [eqn_count(n) for n in (40, 4000, 100_000)]
     assert counts[0] == counts[1] == counts[2] <= BOUND, counts
+
