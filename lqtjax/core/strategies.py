@@ -15,10 +15,12 @@ two sweeps of :mod:`lqtjax.core.sweep` (the control, outputs, cost and checks in
 run all ``K = N / L`` blocks side by side, a short scan of ``K`` steps links the blocks, and a
 last side-by-side scan fills every block in (``O(sqrt N)`` depth, about twice the work of
 sequential; one traced scan body per level, so it compiles like sequential).
-:class:`Parallel` runs them as ``lax.associative_scan`` (O(log N) depth: best on a GPU): the
-Riccati recursion by composing elements (Särkkä & García-Fernández, "Temporal parallelization of
-dynamic programming and linear quadratic control", IEEE TAC 2023), the affine recursions by
-composing affine maps, whose matrix products are shared by the batch. Both return the same
+:class:`Parallel` runs them in O(log N) depth (best on a GPU): the Riccati recursion by
+composing elements (Särkkä & García-Fernández, "Temporal parallelization of dynamic programming
+and linear quadratic control", IEEE TAC 2023), as powers of the one constant element by repeated
+squaring in a ``lax.scan`` over ``log2 N`` levels (one traced body: its compile does not grow
+with N); the affine recursions as ``lax.associative_scan`` of affine maps, whose matrix products
+are shared by the batch. Both return the same
 arrays (tested against each other). Per-reference arrays are batch-last, ``(N+1, n, B)``.
 
 :class:`lqtjax.core.fused.Fused` (``"fused"``) runs the two per-reference passes as Pallas
@@ -123,25 +125,49 @@ def _combine_elements(e_i, e_j):
 
 
 class Parallel:
-    """``lax.associative_scan`` over time: O(log N) depth, O(N log N) work at most."""
+    """O(log N) depth: the Riccati pass by repeated squaring (``N/2 log2 N`` element
+    applications), the affine passes by ``lax.associative_scan`` (O(N) work)."""
 
     name = "parallel"
 
     def riccati(self, element, R_final: Array, n_steps: int) -> Array:
+        """``(N+1, n, n)`` R_k backward from ``R_final``, in ``L = bit_length(N)`` levels.
+
+        The element is the same at every step, so R after ``m`` steps back from ``R_N`` is its
+        power ``E^m`` applied to ``R_N``; the powers ``E^(2^j)`` come from repeated squaring
+        (one ``lax.scan``). Level j, from the largest power down, knows R at the multiples of
+        ``2^(j+1)`` and applies ``E^(2^j)`` to them, which gives the odd multiples of ``2^j``
+        (the down-sweep of a tree scan). The large powers are so applied to ``R_N`` and the
+        values near it, the small ones outermost: applying a large power to a value already
+        rounded amplifies that rounding on an unstable plant (an earlier order lost 40x in u
+        on the fuzz suite's stiff-terminal draw). Each level gathers and scatters a fixed
+        ``2^(L-1)`` values (about ``N/2 log2 N`` applications in all; out-of-range ones are
+        dropped), so the levels are one ``lax.scan`` body and the compile does not grow with
+        N: ``lax.associative_scan`` unrolled ``2 log2 N`` levels of the combine and its LU
+        solves (4.4 s of backend compile at N = 4000 on the 2-core CPU, twice per solve with
+        the finite-horizon fallback of ``riccati_pass``).
+        """
         n = R_final.shape[0]
+        levels = max(1, n_steps.bit_length())  # 2^L > N: the buffer holds m = 0..2^L - 1
+        size = 2 ** levels
         C = element.Lc @ element.Lc.T
-        A = jnp.broadcast_to(element.A, (n_steps, n, n))
-        Cs = jnp.broadcast_to(C, (n_steps, n, n))
-        Js = jnp.broadcast_to(element.J, (n_steps, n, n))
-        zero = jnp.zeros((1, n, n), R_final.dtype)
-        elems = (jnp.concatenate([A, zero]), jnp.concatenate([Cs, zero]),
-                 jnp.concatenate([Js, R_final[None]]))
 
-        def combine(later, earlier):  # reverse scan: fn(later suffix, earlier element)
-            return _combine_elements(earlier, later)
+        def square(E, _):
+            return _combine_elements(E, E), E
 
-        _, _, R = jax.lax.associative_scan(combine, elems, reverse=True)
-        return R
+        _, powers = jax.lax.scan(square, (element.A, C, element.J), None, length=levels)
+        apply = jax.vmap(_apply_element, in_axes=(None, 0))
+        i = jnp.arange(size // 2)
+
+        def level(buf, xs):  # buf[m]: R after m steps back; known at the multiples of 2 s
+            E, s = xs
+            src = i * (2 * s)
+            Y = apply(E, jnp.take(buf, src, axis=0, mode="clip"))
+            return buf.at[src + s].set(Y, mode="drop"), None
+
+        buf = jnp.broadcast_to(R_final, (size, n, n))
+        buf, _ = jax.lax.scan(level, buf, (powers, 2 ** jnp.arange(levels)), reverse=True)
+        return buf[n_steps::-1]
 
     def backward(self, Phi: Array, c: Array, h_final: Array) -> Array:
         n = Phi.shape[-1]
