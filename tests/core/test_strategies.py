@@ -21,7 +21,7 @@ under ``jit``; its entry value checks are then skipped, so every status is check
 
 N = 40 is neither a square nor a power of 2 (blocked: L = 7, K = 6, so two padded steps are
 exercised; parallel: the associative scans' odd-length levels). The property does not depend on
-N, but the parallel strategy's compile time grows with it (about 40 s at N = 4000): keep N small.
+N; the parallel strategy's adjoint and forward scans still compile longer at larger N: keep N small.
 The error measure is ``max|a - b| / max|b|`` over the whole field.
 """
 
