@@ -111,6 +111,8 @@ def test_sweeps_equal_staged_passes(case):
         assert rel(a, b) < tol, (f, rel(a, b))
     np.testing.assert_array_equal(got.status, want.status)
     assert not np.any(got.status)
+    if case not in (CASES[0], CASES[5]):  # the wiring, once per dtype (each is a compile)
+        return
     # the public entry runs the sweeps (strategy "auto" is sequential on a CPU)
     sol = lqt.solve_plan(plan, r, x0, outputs=outputs)
     for f in set(outputs) & set(FIELDS):
