@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from limit_paths import family
 
 import lqtjax as lqt
 from lqtjax import constrained as C
@@ -19,20 +20,8 @@ from lqtjax.constrained.problem import cold_start
 W = lqt.Weights(Q=1e4, P=1.0)
 
 
-def _family(B, N, dtype=jnp.float64):
-    """Paths of 2 axes at speeds 0.5-3x vmax: their solves take different iteration counts."""
-    system = lqt.systems.triple_integrator(2, dtype=dtype)
-    limits = C.derivative_limits(system, vmax=0.8, amax=3.0, jmax=20.0)
-    speed = 0.8 * jnp.linspace(0.5, 3.0, B, dtype=dtype)
-    w = lqt.references.random_waypoints(jax.random.PRNGKey(7), B, 4, 2, extent=0.3,
-                                        dtype=dtype)
-    r = jax.vmap(lambda w, v: lqt.references.waypoint_path(w, v, 0.02, N))(w, speed)
-    x0 = jnp.zeros((B, system.n_states), dtype).at[:, :2].set(r[:, 0])
-    return system, limits, r, x0
-
-
 def _both(B, N, dtype, settings, min_lanes, shrink=2):
-    system, limits, r, x0 = _family(B, N, dtype)
+    system, limits, r, x0 = family(B, N, dtype)
     pr = _prepare(system, W, r, 0.02, limits, x0, None)
     dt = jnp.asarray(0.02, dtype)
     rho, rhoN = _rhos(pr.system, pr.W, pr.rows, dt, settings, N)
@@ -99,7 +88,7 @@ def test_sizes_and_bad_settings():
 def test_time_scale_compacted_gives_the_same_factors():
     """A seeded batch: time_scale with compaction and with one vmap of the search gives the
     same factors (the same bisection), verdicts and samples."""
-    system, limits, r, x0 = _family(4, 40)
+    system, limits, r, x0 = family(4, 40)
     kw = dict(max_deviation=0.05, deviation="path", steps=3, s_max=4.0,
               settings=C.Settings(max_iter=2000))
     a = C.time_scale(system, W, r, 0.02, limits, x0, compact=False, **kw)

@@ -5,11 +5,11 @@ tolerance of the dense QP (tests/dense_qp.py, an interior point method in numpy)
 iterations; and ``time_scale`` with and without it giving the same factors (its probes are the
 warm-started solves)."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from dense_qp import dense_qp
+from limit_paths import family
 
 import lqtjax as lqt
 from lqtjax import constrained as C
@@ -19,24 +19,12 @@ DT = 0.02
 EARLY = 10  # the early first attempt tested (the default, None, keeps polish_start)
 
 
-def _family(B, N, dtype=jnp.float64):
-    """Paths of 2 axes at speeds 0.5-3x vmax (the family of test_lanes.py)."""
-    system = lqt.systems.triple_integrator(2, dtype=dtype)
-    limits = C.derivative_limits(system, vmax=0.8, amax=3.0, jmax=20.0)
-    speed = 0.8 * jnp.linspace(0.5, 3.0, B, dtype=dtype)
-    w = lqt.references.random_waypoints(jax.random.PRNGKey(7), B, 4, 2, extent=0.3,
-                                        dtype=dtype)
-    r = jax.vmap(lambda w, v: lqt.references.waypoint_path(w, v, DT, N))(w, speed)
-    x0 = jnp.zeros((B, system.n_states), dtype).at[:, :2].set(r[:, 0])
-    return system, limits, r, x0
-
-
 @pytest.fixture(scope="module", params=[jnp.float64, jnp.float32], ids=["float64", "float32"])
 def pair(request):
     """A cold solve, then the same paths 10 % slower (a time_scale probe), warm-started from
     it, with polish_warm off and at EARLY."""
     dtype = request.param
-    system, limits, r, x0 = _family(4, 40, dtype)
+    system, limits, r, x0 = family(4, 40, dtype)
     cold = C.solve_constrained(system, W, r, DT, limits, x0)
     off, on = (C.solve_constrained(system, W, r, 1.1 * DT, limits, x0, warm_start=cold.warm,
                                    settings=C.Settings(polish_warm=flag))
@@ -72,7 +60,7 @@ def test_polish_warm_agrees_with_the_admm_first_solve(pair):
 def test_a_cold_start_is_not_polished_early():
     """Zero multipliers (a cold start) are no active-set guess: the first attempt stays at
     polish_start, so polish_warm changes nothing there (bit for bit)."""
-    system, limits, r, x0 = _family(4, 40)
+    system, limits, r, x0 = family(4, 40)
     a, b = (C.solve_constrained(system, W, r, DT, limits, x0,
                                 settings=C.Settings(polish_warm=flag)) for flag in (None, 0))
     np.testing.assert_array_equal(np.asarray(a.iterations), np.asarray(b.iterations))
@@ -83,7 +71,7 @@ def test_a_cold_start_is_not_polished_early():
 def test_time_scale_with_polish_warm_gives_the_same_factors():
     """A seeded batch: time_scale (compacted) with polish_warm on and off gives the same
     factors and verdicts (its probes after the first are warm-started)."""
-    system, limits, r, x0 = _family(4, 40)
+    system, limits, r, x0 = family(4, 40)
     kw = dict(max_deviation=0.05, deviation="path", steps=3, s_max=4.0)
     a, b = (C.time_scale(system, W, r, DT, limits, x0,
                          settings=C.Settings(max_iter=2000, polish_warm=flag), **kw)
@@ -98,7 +86,7 @@ def test_time_scale_with_polish_warm_gives_the_same_factors():
 
 @pytest.mark.parametrize("bad", [-10, 5, True, 2.0])
 def test_bad_polish_warm(bad):
-    system, limits, r, x0 = _family(1, 10)
+    system, limits, r, x0 = family(1, 10)
     with pytest.raises(ValueError, match=r"settings\.polish_warm must be None or a non-negative "
                                          r"multiple of check_every \(10\)"):
         C.solve_constrained(system, W, r, DT, limits, x0, settings=C.Settings(polish_warm=bad))

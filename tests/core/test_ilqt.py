@@ -13,31 +13,11 @@ import numpy as np
 import pytest
 import scipy.optimize
 from exact import zoh_np
+from ilqt_problems import ARM, DT, PEND, N, arm_problem, pendulum_problem
+from ilqt_problems import rel as _rel
 
 import lqtjax as lqt
 from lqtjax.core import ilqt as I
-
-DT, N = 0.05, 30
-PEND = lqt.nonlinear.pendulum(DT)  # module-level: the compiled solve is keyed on the function
-ARM = lqt.nonlinear.two_link_arm(DT)
-
-
-def _rel(a, b):
-    return np.abs(np.asarray(a) - b).max() / np.abs(b).max()
-
-
-def pendulum_problem(amplitude=2.0):
-    t = np.linspace(0, 1, N + 1)
-    r = np.stack([amplitude * np.sin(np.pi * t), amplitude * np.pi * np.cos(np.pi * t)], -1)
-    return lqt.Weights(Q=np.diag([10.0, 0.1]), P=0.01, S=np.diag([100.0, 1.0])), r, np.zeros(2)
-
-
-def arm_problem():
-    t = np.linspace(0, 1, N + 1)[:, None]
-    q = np.array([-np.pi / 2, 0.0]) + t * np.array([1.8, 1.2])
-    r = np.concatenate([q, np.broadcast_to([1.8, 1.2], q.shape)], -1)
-    return (lqt.Weights(Q=np.diag([100.0, 100.0, 0.1, 0.1]), P=0.01,
-                        S=np.diag([1000.0, 1000.0, 1.0, 1.0])), r, r[0].copy())
 
 
 def test_linear_step_converges_in_one_iteration():

@@ -14,24 +14,14 @@ import pytest
 import scipy.linalg
 import scipy.optimize
 from exact import zoh_np
+from ilqt_problems import DT, PEND, N, pendulum_problem
+from ilqt_problems import rel as _rel
 
 import lqtjax as lqt
 from lqtjax.core import ilqt as I
 
-DT, N = 0.05, 30
-PEND = lqt.nonlinear.pendulum(DT)  # module-level: the compiled solve is keyed on the function
 TAU = 8.0  # the pendulum's torque limit [N m]: the unlimited optimum needs up to 31; 14 of
 #           the 30 inputs of the limited one are held at it
-
-
-def _rel(a, b):
-    return np.abs(np.asarray(a) - b).max() / np.abs(b).max()
-
-
-def pendulum_problem(amplitude=2.0):
-    t = np.linspace(0, 1, N + 1)
-    r = np.stack([amplitude * np.sin(np.pi * t), amplitude * np.pi * np.cos(np.pi * t)], -1)
-    return lqt.Weights(Q=np.diag([10.0, 0.1]), P=0.01, S=np.diag([100.0, 1.0])), r, np.zeros(2)
 
 
 def dense_box_qp(Ad, Bd, D, Q, P, S, r, x0, lo, hi):
